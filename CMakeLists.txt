@@ -1,0 +1,62 @@
+# rubble — DEM simulation service for ice-rubble direct shear box experiments.
+#
+# Layout (see README.md, "Architecture"):
+#   engine/   the simulation library `rubble_engine` (no gRPC, no SQLite) and the local runner
+#   proto/    the wire contract (later issue)
+#   service/  the gRPC server over SQLite (later issue)
+#   worker/   the worker process (later issue)
+#   client/   the CLI client (later issue)
+#   tests/    unit and verification tests (ctest), benchmarks in tests/bench
+#   deploy/   setup and run scripts, service units
+cmake_minimum_required(VERSION 3.25)
+project(rubble VERSION 0.1.0 LANGUAGES C CXX
+        DESCRIPTION "DEM of ice rubble in a direct shear box, with particle breakage")
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+# Tests and benchmarks are on by default only when rubble is the top-level project.
+if(CMAKE_SOURCE_DIR STREQUAL PROJECT_SOURCE_DIR)
+  set(RUBBLE_TOP_LEVEL ON)
+else()
+  set(RUBBLE_TOP_LEVEL OFF)
+endif()
+option(RUBBLE_BUILD_TESTS "Build the ctest suite" ${RUBBLE_TOP_LEVEL})
+option(RUBBLE_BUILD_BENCH "Build rubble-bench" ${RUBBLE_TOP_LEVEL})
+option(RUBBLE_NATIVE "Tune for the build machine (-march=native)" OFF)
+
+list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
+include(RubbleWarnings)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+find_package(CLI11 CONFIG REQUIRED)
+find_package(fmt REQUIRED)
+
+# Version and git revision, recorded in every output the engine writes.
+execute_process(COMMAND git rev-parse --short=12 HEAD
+                WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}
+                OUTPUT_VARIABLE RUBBLE_GIT_REVISION OUTPUT_STRIP_TRAILING_WHITESPACE
+                ERROR_QUIET)
+if(NOT RUBBLE_GIT_REVISION)
+  set(RUBBLE_GIT_REVISION "unknown")
+endif()
+
+add_subdirectory(engine)
+add_subdirectory(proto)
+add_subdirectory(service)
+add_subdirectory(worker)
+add_subdirectory(client)
+
+if(RUBBLE_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+elseif(RUBBLE_BUILD_BENCH)
+  add_subdirectory(tests/bench)
+endif()

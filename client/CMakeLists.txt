@@ -1,0 +1,1 @@
+# client: arrives with a later issue (see README.md, Roadmap).

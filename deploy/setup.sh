@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Installs every Debian package rubble needs (build, tests, benchmarks, figures, the
+# Python second client and the Slurm test), then nothing else. Idempotent: a package that is
+# already installed is not touched, and when nothing is missing apt is not called at all.
+#
+#   deploy/setup.sh            install what is missing
+#   deploy/setup.sh --check    only report what is missing (exit 1 if anything is)
+set -euo pipefail
+
+packages=(
+  # toolchain
+  build-essential cmake pkg-config git
+  # engine
+  libeigen3-dev libcgal-dev libgmp-dev libmpfr-dev
+  # service
+  libgrpc++-dev libgrpc-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
+  libsqlite3-dev sqlite3
+  # output
+  libhdf5-dev hdf5-tools
+  # tests and benchmarks
+  libgtest-dev libgmock-dev libbenchmark-dev
+  # command line, configuration, logging, JSON
+  libcli11-dev libtomlplusplus-dev libfmt-dev libspdlog-dev nlohmann-json3-dev
+  # /usr/bin/python3: tests that read our files as a user would, figures, second client
+  python3 python3-h5py python3-matplotlib python3-grpcio python3-protobuf python3-vtk9
+  python3-numpy
+)
+
+missing=()
+for p in "${packages[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
+    missing+=("$p")
+  fi
+done
+
+if [ "${1:-}" = "--check" ]; then
+  if [ ${#missing[@]} -eq 0 ]; then echo "setup: all ${#packages[@]} packages present"; exit 0; fi
+  echo "setup: missing: ${missing[*]}"; exit 1
+fi
+
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "setup: all ${#packages[@]} packages present"
+  exit 0
+fi
+
+echo "setup: installing ${#missing[@]} package(s): ${missing[*]}"
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+export DEBIAN_FRONTEND=noninteractive
+$SUDO apt-get -o DPkg::Lock::Timeout=600 update -qq
+$SUDO apt-get -o DPkg::Lock::Timeout=600 install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+echo "setup: done"

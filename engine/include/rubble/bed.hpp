@@ -1,0 +1,51 @@
+#pragma once
+// Scene builders shared by the local runner, the tests and the benchmarks: an open box of
+// fixed walls, and beds of rectangular blocks (random placement without overlap, or a jittered
+// brick lattice that settles in a few thousand steps).
+#include <cstdint>
+
+#include "rubble/rng.hpp"
+#include "rubble/world.hpp"
+
+namespace rubble {
+
+struct BoxWalls {
+  std::uint32_t floor = 0;
+  std::uint32_t left = 0;
+  std::uint32_t right = 0;
+};
+
+// Floor (top face at y = 0) and two end walls (inner faces at x = 0 and x = length), each a
+// slab of `wall_thickness`, walls rising to `height`. Metres.
+BoxWalls add_open_box(PrismWorld& world, double length, double height, double wall_thickness = 0.05);
+
+struct BlockSpec {
+  double width = 0.030;      // w, m
+  double height = 0.020;     // h, m
+  double thickness = 0.040;  // t, m
+};
+
+// Places up to `count` blocks at uniformly random positions and orientations inside
+// [x0, x1] x [y0, y1] without overlapping each other (rejection sampling, bounded attempts).
+// Returns the number placed.
+int place_random_blocks(PrismWorld& world, Rng& rng, int count, const BlockSpec& block, double x0,
+                        double x1, double y0, double y1, int max_attempts_per_block = 2000);
+
+// A brick lattice of `columns` x `rows` blocks lying flat, rows offset by half a block, with
+// horizontal gaps `gap` (m), starting at height y0, small random rotations up to `jitter` rad.
+// Returns the number placed.
+int place_brick_bed(PrismWorld& world, Rng& rng, int columns, int rows, const BlockSpec& block,
+                    double x0, double y0, double gap, double jitter);
+
+struct SettleResult {
+  std::uint64_t steps = 0;
+  double kinetic_energy = 0.0;  // J, at the end
+  bool settled = false;         // kinetic energy per particle fell below the threshold
+};
+
+// Steps until the kinetic energy per particle is below `ke_per_particle` (J), checking every
+// `check_every` steps, for at most `max_steps`.
+SettleResult settle(PrismWorld& world, std::uint64_t max_steps, double ke_per_particle,
+                    std::uint64_t check_every = 500);
+
+}  // namespace rubble

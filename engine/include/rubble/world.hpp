@@ -1,0 +1,237 @@
+#pragma once
+// World<Mode>: the DEM of convex rigid blocks, one explicit step at a time.
+//
+// The step is a pipeline over compact per-particle arrays (hot data; ids and generations kept
+// apart):
+//
+//   kick v += dt/2 a  ->  drift x += dt v  ->  place shapes, boxes  ->  neighbour list
+//   (rebuilt only when something moved more than half the skin)  ->  narrow phase + contact
+//   law per candidate pair (parallel)  ->  forces summed per body in pair order (serial)
+//   ->  kick v += dt/2 a
+//
+// This is velocity Verlet (kick-drift-kick), second order and symplectic for the elastic part;
+// velocity-dependent forces (damping, the tangential spring) see the half-step velocity, which
+// is exactly the displacement of the last drift divided by dt.
+//
+// Determinism: every pair writes only its own record; bodies sum their forces in the fixed
+// order of the sorted pair list; reductions are maxima. Results are bit-identical for any
+// thread count.
+//
+// Boundaries are rigid convex shapes that interact with particles only: fixed walls, driven
+// walls (prescribed velocity, optionally plus an oscillation), and a lid, which is driven in x
+// (it copies the x velocity of the boundary it follows) and free in y and in rotation under a
+// prescribed total downward force N that includes its own weight.
+//
+// Contact pairs carry their history (tangential force, plastic volume) from step to step; a
+// pair that stops overlapping has its history reset; a rebuild of the candidate list carries
+// the history of every pair that survives into the new list.
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "rubble/contact_law.hpp"
+#include "rubble/params.hpp"
+#include "rubble/prism.hpp"
+
+namespace rubble {
+
+inline constexpr std::uint32_t kBoundaryBit = 0x80000000u;
+
+enum class BoundaryKind : std::uint8_t { fixed, driven, lid };
+
+template <class Mode>
+struct Boundary {
+  using Vec = typename Mode::Vec;
+  std::string name;
+  BoundaryKind kind = BoundaryKind::fixed;
+  typename Mode::Shape shape;             // body frame, centroid at the origin
+  Vec position = Mode::zero();            // centroid, m
+  typename Mode::Orientation orientation{};  // rad
+  Vec velocity = Mode::zero();            // m/s (driven: the prescribed part)
+  typename Mode::AngularVelocity angular_velocity{};  // rad/s
+  // Driven walls: an oscillation added to the prescribed velocity,
+  // v(t) = velocity + amplitude * 2 pi f cos(2 pi f (t - t0)).
+  Vec oscillation_amplitude = Mode::zero();  // m
+  double oscillation_frequency = 0.0;        // Hz
+  double oscillation_start = 0.0;            // t0, s
+  // Lid only.
+  double mass = 0.0;                 // kg
+  typename Mode::Inertia inertia{};  // kg m^2
+  double load = 0.0;                 // N, total downward force on the rubble, own weight included
+  int follow = -1;                   // boundary whose x velocity the lid copies (-1: none)
+
+  // Outputs of the last step: the force and torque (about the centroid) the particles exert.
+  Vec contact_force = Mode::zero();          // N
+  typename Mode::Torque contact_torque{};    // N m
+  int contacts = 0;
+
+  // Placement of the last step.
+  typename Mode::Shape world_shape;
+  typename Mode::Box box;
+  Vec current_velocity = Mode::zero();       // velocity used during the last step, m/s
+};
+
+template <class Mode>
+struct ContactPair {
+  using Vec = typename Mode::Vec;
+  std::uint32_t i = 0;  // particle index
+  std::uint32_t j = 0;  // particle index, or boundary index | kBoundaryBit
+  ContactHistory<Mode::dim> history;
+  // Results of the last step (valid when active).
+  Vec point = Mode::zero();   // m
+  Vec normal = Mode::zero();  // from i to j
+  Vec force = Mode::zero();   // on j, N (the opposite acts on i)
+  double volume = 0.0;        // m^3
+  double contact_area = 0.0;  // m^2
+  double normal_force = 0.0;  // N
+  bool active = false;
+  bool with_boundary() const noexcept { return (j & kBoundaryBit) != 0; }
+  std::uint32_t boundary() const noexcept { return j & ~kBoundaryBit; }
+  std::uint64_t key() const noexcept { return (std::uint64_t{i} << 32) | j; }
+};
+
+// Work counters: what the engine did, so that tests can check it did no unneeded work.
+struct EngineCounters {
+  std::uint64_t steps = 0;
+  std::uint64_t particle_steps = 0;
+  std::uint64_t neighbour_rebuilds = 0;
+  std::uint64_t pair_tests = 0;       // narrow-phase calls
+  std::uint64_t contact_evaluations = 0;  // pairs that overlapped
+};
+
+template <class Mode>
+class World {
+ public:
+  using Vec = typename Mode::Vec;
+  using Shape = typename Mode::Shape;
+  using Orientation = typename Mode::Orientation;
+  using AngularVelocity = typename Mode::AngularVelocity;
+
+  explicit World(const EngineParams& params);
+
+  // --- building the scene -------------------------------------------------------------------
+  // A particle from its shape in world coordinates (validated: convex, counter-clockwise);
+  // thickness along z in m. Returns its index. Its id is the index at creation.
+  std::uint32_t add_particle(const Shape& world_shape, double thickness,
+                             const Vec& velocity = Mode::zero(), AngularVelocity angular_velocity = {});
+  // Boundaries from their shape in world coordinates. Returns the boundary index.
+  std::uint32_t add_fixed_wall(const std::string& name, const Shape& world_shape);
+  std::uint32_t add_driven_wall(const std::string& name, const Shape& world_shape, const Vec& velocity);
+  std::uint32_t add_lid(const std::string& name, const Shape& world_shape, double mass, double load);
+
+  void set_boundary_velocity(std::uint32_t b, const Vec& velocity);
+  void set_boundary_oscillation(std::uint32_t b, const Vec& amplitude, double frequency);
+  void set_lid_load(std::uint32_t b, double load);  // N, total downward force (own weight included)
+  void set_lid_follow(std::uint32_t b, int followed);
+  void set_global_damping(double rate);             // 1/s
+  void set_gravity(const Vec& g);
+
+  // --- stepping -------------------------------------------------------------------------------
+  // Checks the time step against the critical one and computes the initial forces; called by
+  // the first step() if not called before.
+  void initialize();
+  void step();
+  void run(std::uint64_t steps);
+
+  // Critical time step of the stiffest possible contact (full-face contact with a rigid wall,
+  // smallest mass): dt_crit = 2 / omega (sqrt(1 + zeta^2) - zeta), omega^2 = k_max / m,
+  // k_max = E * (longest edge * t) / l. Infinity without particles.
+  double critical_time_step() const;
+
+  // --- state ----------------------------------------------------------------------------------
+  const EngineParams& params() const noexcept { return params_; }
+  std::size_t particle_count() const noexcept { return position_.size(); }
+  double time() const noexcept { return time_; }
+  std::uint64_t step_count() const noexcept { return counters_.steps; }
+  const EngineCounters& counters() const noexcept { return counters_; }
+
+  const std::vector<Vec>& positions() const noexcept { return position_; }
+  const std::vector<Orientation>& orientations() const noexcept { return orientation_; }
+  const std::vector<Vec>& velocities() const noexcept { return velocity_; }
+  const std::vector<AngularVelocity>& angular_velocities() const noexcept { return angular_velocity_; }
+  const std::vector<Vec>& forces() const noexcept { return force_; }
+  const std::vector<double>& masses() const noexcept { return mass_; }
+  const std::vector<double>& thicknesses() const noexcept { return thickness_; }
+  const std::vector<Shape>& body_shapes() const noexcept { return body_shape_; }
+  const std::vector<Shape>& world_shapes() const noexcept { return world_shape_; }
+  const std::vector<std::uint64_t>& ids() const noexcept { return id_; }
+  const std::vector<int>& generations() const noexcept { return generation_; }
+  double length_scale(std::uint32_t i) const { return length_scale_.at(i); }
+  double inertia(std::uint32_t i) const { return inertia_.at(i); }
+
+  const std::vector<Boundary<Mode>>& boundaries() const noexcept { return boundaries_; }
+  const Boundary<Mode>& boundary(std::uint32_t b) const { return boundaries_.at(b); }
+  const std::vector<ContactPair<Mode>>& pairs() const noexcept { return pairs_; }
+
+  void set_particle_velocity(std::uint32_t i, const Vec& v, AngularVelocity w = {});
+
+  // --- diagnostics ----------------------------------------------------------------------------
+  double kinetic_energy() const;           // J, particles (translation and rotation)
+  double potential_energy() const;         // J, particles in gravity, relative to y = 0
+  Vec linear_momentum() const;             // kg m/s
+  double total_mass() const;               // kg
+  double max_overlap_depth() const noexcept { return max_depth_; }  // V / A_c of the last step, m
+  int active_contacts() const noexcept { return active_contacts_; }
+  // FNV-1a of the bit patterns of every particle's pose and velocity and the lid states.
+  std::uint64_t state_hash() const;
+  // Bytes held by the per-particle arrays and the pair list (capacity, not size).
+  std::size_t memory_bytes() const;
+
+ private:
+  void check_time_step() const;
+  void place_all();
+  bool needs_rebuild() const;
+  void rebuild_neighbours();
+  void compute_contacts();
+  void accumulate_forces();
+  void kick(double half_dt);
+  void drift(double dt);
+  std::uint32_t add_boundary(Boundary<Mode> b, const Shape& world_shape);
+  Vec boundary_velocity(const Boundary<Mode>& b, double t) const;
+
+  EngineParams params_;
+  ContactMaterial particle_material_;
+  ContactMaterial wall_material_;
+  double time_ = 0.0;
+  bool initialized_ = false;
+  bool rebuild_requested_ = true;
+  EngineCounters counters_;
+
+  // Hot per-particle arrays.
+  std::vector<Vec> position_;
+  std::vector<Orientation> orientation_;
+  std::vector<Vec> velocity_;
+  std::vector<AngularVelocity> angular_velocity_;
+  std::vector<Vec> force_;
+  std::vector<typename Mode::Torque> torque_;
+  std::vector<double> mass_, inv_mass_;
+  std::vector<typename Mode::Inertia> inertia_, inv_inertia_;
+  std::vector<double> thickness_, length_scale_, radius_;
+  std::vector<Shape> body_shape_, world_shape_;
+  std::vector<typename Mode::Box> box_;
+  // Reference poses of the last neighbour-list build.
+  std::vector<Vec> ref_position_;
+  std::vector<Orientation> ref_orientation_;
+  // Cold per-particle data.
+  std::vector<std::uint64_t> id_;
+  std::vector<int> generation_;
+  std::uint64_t next_id_ = 0;
+
+  std::vector<Boundary<Mode>> boundaries_;
+  std::vector<Vec> boundary_ref_position_;
+  std::vector<Orientation> boundary_ref_orientation_;
+  std::vector<double> boundary_radius_;
+
+  std::vector<ContactPair<Mode>> pairs_;
+  std::vector<ContactPair<Mode>> pairs_scratch_;
+  std::vector<std::uint32_t> grid_cell_start_, grid_order_, grid_cell_of_;
+  double skin_ = 0.0;
+
+  double max_depth_ = 0.0;
+  int active_contacts_ = 0;
+};
+
+using PrismWorld = World<PrismMode>;
+extern template class World<PrismMode>;
+
+}  // namespace rubble

@@ -1,0 +1,1 @@
+# proto: arrives with a later issue (see README.md, Roadmap).

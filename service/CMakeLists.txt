@@ -1,0 +1,1 @@
+# service: arrives with a later issue (see README.md, Roadmap).

@@ -1,0 +1,209 @@
+// Geometry of prism mode: mass properties against independent formulas, validity checks,
+// clipping, and the exact overlap of two polygons (area, centroid, chord, normal) against hand
+// values, finite differences and rigid-motion invariance.
+#include <cmath>
+
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+
+#include "rubble/error.hpp"
+#include "rubble/overlap.hpp"
+#include "rubble/polygon.hpp"
+#include "rubble/rng.hpp"
+
+using namespace rubble;
+
+namespace {
+
+ConvexPolygon random_convex(Rng& rng, int points, double scale, const Vec2& at) {
+  std::vector<Vec2> pts;
+  for (int k = 0; k < points; ++k) {
+    const double r = scale * std::sqrt(rng.uniform());
+    const double t = rng.uniform(0.0, 2.0 * M_PI);
+    pts.push_back(at + Vec2(r * std::cos(t), r * std::sin(t)));
+  }
+  return convex_hull(pts);
+}
+
+ConvexPolygon box(double x0, double y0, double x1, double y1) {
+  return ConvexPolygon{{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}};
+}
+
+// Triangle mass properties from side lengths (Heron; J_c = A (a^2 + b^2 + c^2) / 36).
+struct Tri {
+  double area;
+  Vec2 centroid;
+  double polar_about_centroid;
+};
+Tri triangle(const Vec2& p, const Vec2& q, const Vec2& r) {
+  const double a = (q - r).norm(), b = (p - r).norm(), c = (p - q).norm();
+  const double s = 0.5 * (a + b + c);
+  const double A = std::sqrt(std::max(0.0, s * (s - a) * (s - b) * (s - c)));
+  return {A, (p + q + r) / 3.0, A * (a * a + b * b + c * c) / 36.0};
+}
+
+}  // namespace
+
+TEST(Polygon, RectangleMassProperties) {
+  const ConvexPolygon r = ConvexPolygon::rectangle(0.03, 0.02);
+  EXPECT_NEAR(area(r), 0.03 * 0.02, 1e-18);
+  EXPECT_NEAR(centroid(r).norm(), 0.0, 1e-16);
+  EXPECT_NEAR(polar_moment(r), 0.03 * 0.02 * (0.03 * 0.03 + 0.02 * 0.02) / 12.0, 1e-20);
+  const Aabb2 b = bounding_box(translated(r, {1.0, 2.0}));
+  EXPECT_DOUBLE_EQ(b.lo.x(), 0.985);
+  EXPECT_DOUBLE_EQ(b.hi.y(), 2.01);
+}
+
+TEST(Polygon, RandomPolygonsAgainstTriangleDecomposition) {
+  Rng rng(7);
+  for (int trial = 0; trial < 500; ++trial) {
+    const ConvexPolygon p = random_convex(rng, 3 + static_cast<int>(rng.below(12)), 0.05,
+                                          Vec2(rng.uniform(-1, 1), rng.uniform(-1, 1)));
+    if (p.size() < 3) continue;
+    ASSERT_FALSE(validation_error(p).has_value()) << *validation_error(p);
+    // Fan from the vertex mean (an interior point), with Heron's formula and the parallel axis
+    // theorem: independent of the shoelace sums the library uses.
+    Vec2 mean(0, 0);
+    for (const Vec2& v : p) mean += v;
+    mean /= p.size();
+    double A = 0;
+    Vec2 c(0, 0);
+    std::vector<Tri> tris;
+    for (int k = 0; k < p.size(); ++k) {
+      tris.push_back(triangle(mean, p[k], p[(k + 1) % p.size()]));
+      A += tris.back().area;
+      c += tris.back().area * tris.back().centroid;
+    }
+    c /= A;
+    double J = 0;
+    for (const Tri& t : tris) J += t.polar_about_centroid + t.area * (t.centroid - c).squaredNorm();
+    EXPECT_NEAR(area(p), A, 1e-10 * A);  // Heron is ill-conditioned for thin triangles
+    EXPECT_NEAR((centroid(p) - c).norm(), 0.0, 1e-12);
+    EXPECT_NEAR(polar_moment(p), J, 1e-9 * J);
+  }
+}
+
+TEST(Polygon, ValidityChecks) {
+  EXPECT_FALSE(validation_error(box(0, 0, 1, 1)).has_value());
+  // Clockwise.
+  EXPECT_TRUE(validation_error(ConvexPolygon{{0, 0}, {0, 1}, {1, 1}, {1, 0}}).has_value());
+  // Not convex.
+  EXPECT_TRUE(validation_error(ConvexPolygon{{0, 0}, {2, 0}, {1, 0.2}, {2, 2}, {0, 2}}).has_value());
+  // Collinear vertex.
+  EXPECT_TRUE(validation_error(ConvexPolygon{{0, 0}, {1, 0}, {2, 0}, {2, 1}}).has_value());
+  // Repeated vertex.
+  EXPECT_TRUE(validation_error(ConvexPolygon{{0, 0}, {1, 0}, {1, 0}, {1, 1}}).has_value());
+  // Too few vertices, non-finite vertex.
+  EXPECT_TRUE(validation_error(ConvexPolygon{{0, 0}, {1, 0}}).has_value());
+  EXPECT_TRUE(validation_error(ConvexPolygon{{0, 0}, {NAN, 0}, {1, 1}}).has_value());
+  // A pentagram's vertex order turns left at every vertex but winds twice.
+  ConvexPolygon star;
+  for (int k = 0; k < 5; ++k) star.push_back({std::cos(4 * M_PI * k / 5), std::sin(4 * M_PI * k / 5)});
+  EXPECT_TRUE(validation_error(star).has_value());
+  // Area floor.
+  EXPECT_TRUE(validation_error(box(0, 0, 1e-3, 1e-3), 1e-5).has_value());
+  EXPECT_THROW(validate(ConvexPolygon{{0, 0}, {0, 1}, {1, 1}}, "test"), Error);
+}
+
+TEST(Polygon, ClipByLineSplitsAreaExactly) {
+  Rng rng(3);
+  for (int trial = 0; trial < 200; ++trial) {
+    const ConvexPolygon p = random_convex(rng, 10, 0.04, Vec2(0.1, 0.2));
+    if (p.size() < 3) continue;
+    const Vec2 point = centroid(p) + Vec2(rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01));
+    const double t = rng.uniform(0, 2 * M_PI);
+    const Vec2 n(std::cos(t), std::sin(t));
+    const ConvexPolygon a = clip_by_halfplane(p, point, n);
+    const ConvexPolygon b = clip_by_halfplane(p, point, -n);
+    EXPECT_NEAR(area(a) + area(b), area(p), 1e-14);
+    for (const Vec2& v : a) EXPECT_LE((v - point).dot(n), 1e-15);
+    for (const Vec2& v : b) EXPECT_GE((v - point).dot(n), -1e-15);
+  }
+  // A line missing the polygon leaves it whole or empty.
+  const ConvexPolygon sq = box(0, 0, 1, 1);
+  EXPECT_NEAR(area(clip_by_halfplane(sq, {2, 0}, {1, 0})), 1.0, 1e-15);
+  EXPECT_TRUE(clip_by_halfplane(sq, {-1, 0}, {1, 0}).empty());
+}
+
+TEST(Overlap, AlignedRectanglesAtKnownOffsets) {
+  // A = [0, 30] x [0, 20] mm; B = [30 - d, 70 - d] x [5, 25] mm. The overlap is
+  // [30 - d, 30] x [5, 20]: area 15 d, centroid (30 - d/2, 12.5). A's boundary inside B runs
+  // from the crossing (30, 5) up its right edge and left along its top edge to the crossing
+  // (30 - d, 20), so the chord is (-d, 15) and the normal rot_cw(chord) / |chord| = (15, d) / |.|.
+  for (double d_mm : {0.01, 0.1, 1.0, 4.0}) {
+    const double d = d_mm * 1e-3;
+    const ConvexPolygon a = box(0, 0, 0.030, 0.020);
+    const ConvexPolygon b = box(0.030 - d, 0.005, 0.070 - d, 0.025);
+    const OverlapGeometry g = polygon_overlap(a, b);
+    const double chord = std::hypot(0.015, d);
+    EXPECT_NEAR(g.area, 0.015 * d, 1e-15 * 0.015);
+    EXPECT_NEAR(g.centroid.x(), 0.030 - 0.5 * d, 1e-14);
+    EXPECT_NEAR(g.centroid.y(), 0.0125, 1e-14);
+    EXPECT_NEAR(g.chord, chord, 1e-14);
+    EXPECT_NEAR(g.normal.x(), 0.015 / chord, 1e-12);
+    EXPECT_NEAR(g.normal.y(), d / chord, 1e-12);
+    EXPECT_NEAR((g.crossing_a - Vec2(0.030, 0.005)).norm(), 0.0, 1e-14);
+    EXPECT_NEAR((g.crossing_b - Vec2(0.030 - d, 0.020)).norm(), 0.0, 1e-14);
+  }
+  // Corner overlap of unit squares by (a, b): area a b, chord (-a, b), normal (b, a) / |.|.
+  const double a = 0.1, b = 0.3;
+  const OverlapGeometry g = polygon_overlap(box(0, 0, 1, 1), box(1 - a, 1 - b, 2 - a, 2 - b));
+  EXPECT_NEAR(g.area, a * b, 1e-15);
+  EXPECT_NEAR(g.chord, std::hypot(a, b), 1e-15);
+  EXPECT_NEAR(g.normal.x(), b / std::hypot(a, b), 1e-14);
+  EXPECT_NEAR(g.normal.y(), a / std::hypot(a, b), 1e-14);
+  // Separated boxes: no contact.
+  EXPECT_FALSE(polygon_overlap(box(0, 0, 1, 1), box(1.01, 0, 2, 1)).touching());
+}
+
+TEST(Overlap, GradientMatchesFiniteDifferences) {
+  // Moving B by +h along a direction u changes the overlap area by -(chord n . u) h.
+  Rng rng(11);
+  int checked = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    const ConvexPolygon a = random_convex(rng, 8, 0.02, Vec2(0, 0));
+    const ConvexPolygon b0 = random_convex(rng, 8, 0.02, Vec2(0.025, 0.005));
+    if (a.size() < 3 || b0.size() < 3) continue;
+    const OverlapGeometry g = polygon_overlap(a, b0);
+    if (g.area < 1e-7) continue;
+    const double h = 1e-8;
+    for (const Vec2& u : {Vec2(1, 0), Vec2(0, 1)}) {
+      const double up = polygon_overlap(a, translated(b0, h * u)).area;
+      const double dn = polygon_overlap(a, translated(b0, -h * u)).area;
+      const double fd = (up - dn) / (2 * h);
+      EXPECT_NEAR(fd, -g.chord * g.normal.dot(u), 1e-6 * g.chord + 1e-9);
+    }
+    ++checked;
+  }
+  EXPECT_GT(checked, 50);
+}
+
+TEST(Overlap, InvariantUnderRigidMotionAndSwap) {
+  Rng rng(5);
+  int checked = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    const ConvexPolygon a = random_convex(rng, 7, 0.02, Vec2(0, 0));
+    const ConvexPolygon b = random_convex(rng, 7, 0.02, Vec2(0.02, 0.01));
+    if (a.size() < 3 || b.size() < 3) continue;
+    const OverlapGeometry g = polygon_overlap(a, b);
+    if (!g.touching()) continue;
+    ++checked;
+    const double phi = rng.uniform(0, 2 * M_PI);
+    const Vec2 shift(rng.uniform(-1, 1), rng.uniform(-1, 1));
+    const OverlapGeometry h = polygon_overlap(transformed(a, shift, phi), transformed(b, shift, phi));
+    const Eigen::Rotation2Dd rot(phi);
+    EXPECT_NEAR(h.area, g.area, 1e-12 * g.area + 1e-18);
+    EXPECT_NEAR(h.chord, g.chord, 1e-10 * g.chord);
+    EXPECT_NEAR((h.centroid - (rot * g.centroid + shift)).norm(), 0.0, 1e-12);
+    EXPECT_NEAR((h.normal - rot * g.normal).norm(), 0.0, 1e-9);
+    // Swapping the bodies flips the normal and keeps everything else.
+    const OverlapGeometry s = polygon_overlap(b, a);
+    EXPECT_NEAR(s.area, g.area, 1e-12 * g.area + 1e-18);
+    EXPECT_NEAR((s.normal + g.normal).norm(), 0.0, 1e-9);
+    EXPECT_NEAR((s.centroid - g.centroid).norm(), 0.0, 1e-12);
+    // Against the reference clipper.
+    EXPECT_NEAR(area(overlap_polygon(a, b)), g.area, 1e-12 * g.area + 1e-18);
+  }
+  EXPECT_GT(checked, 50);
+}

@@ -1,0 +1,1 @@
+# worker: arrives with a later issue (see README.md, Roadmap).
