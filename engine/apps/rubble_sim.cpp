@@ -9,6 +9,8 @@
 #include <cstdio>
 #include <string>
 
+#include <unistd.h>
+
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 
@@ -46,12 +48,17 @@ int run_settle(int blocks, const std::string& size, std::uint64_t seed, int thre
   const double weight = world.total_mass() * 9.81;
   const auto steps = static_cast<std::uint64_t>(sim_time / params.time_step + 0.5);
   const auto t0 = std::chrono::steady_clock::now();
-  const std::uint64_t report = std::max<std::uint64_t>(1, steps / 10);
+  // Progress on a terminal only; quiet when piped or in CI.
+  const bool tty = isatty(STDERR_FILENO) != 0;
+  const std::uint64_t report = std::max<std::uint64_t>(1, steps / 50);
   for (std::uint64_t s = 0; s < steps; s += report) {
     world.run(std::min(report, steps - s));
-    std::fprintf(stderr, "\r  t = %.3f s  KE = %.3e J", world.time(), world.kinetic_energy());
+    if (tty) {
+      std::fprintf(stderr, "\r  t = %.3f / %.3f s   KE = %.3e J   ", world.time(), sim_time,
+                   world.kinetic_energy());
+    }
   }
-  std::fprintf(stderr, "\n");
+  if (tty) std::fprintf(stderr, "\n");
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const auto& floor = world.boundary(0);
   double top = 0.0;

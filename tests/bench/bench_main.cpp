@@ -1,1 +1,382 @@
-int main() { return 0; }
+// rubble-bench: throughput and memory benchmarks of the DEM step (not a test).
+//
+//   rubble-bench                      every case
+//   rubble-bench --case scale_16000   one case (repeatable); alone, VmHWM is that case's peak
+//   rubble-bench --steps-scale 0.05   quick smoke run (all step counts scaled)
+//
+// Cases
+//   bed260_t1, bed260_t2   the shear-box specimen: ~260 blocks of 30 x 20 x 40 mm placed at
+//                          random over 0.6 x 1.0 m in an open box 0.6 m wide, settled with global
+//                          damping, then timed undamped on 1 and 2 threads. The bed is built and
+//                          settled once per thread count from the same seed (the engine is
+//                          bit-identical across thread counts; the state hash is printed).
+//   scale_250 ... 16000    jittered brick beds of N blocks (aspect ~3:2 wide:tall) in an open
+//                          box, settled a short while, then timed: cost per particle-step vs N.
+//
+// Output: one line per case on stdout,
+//   bench case=<name> threads=<n> particles=<N> particle_steps_per_s=<x> [key=value ...]
+// then `bench case=scaling ...`, `bench case=memory ...` and a human-readable table.
+// Progress goes to stderr.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <optional>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+
+#include "rubble/bed.hpp"
+#include "rubble/error.hpp"
+#include "rubble/params.hpp"
+#include "rubble/rng.hpp"
+#include "rubble/world.hpp"
+
+namespace {
+
+using rubble::PrismWorld;
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+// A field of /proc/self/status in kB (VmHWM, VmRSS), or -1.
+long proc_status_kib(const std::string& field) {
+  std::ifstream in("/proc/self/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind(field + ":", 0) == 0) {
+      std::istringstream s(line.substr(field.size() + 1));
+      long v = -1;
+      s >> v;
+      return v;
+    }
+  }
+  return -1;
+}
+
+std::uint64_t scaled(std::uint64_t steps, double scale, std::uint64_t minimum) {
+  const double s = std::round(static_cast<double>(steps) * scale);
+  return std::max<std::uint64_t>(minimum, static_cast<std::uint64_t>(s));
+}
+
+struct Options {
+  double steps_scale = 1.0;
+  std::uint64_t seed = 20240601;
+  int scale_threads = 1;
+  double max_seconds = 30.0;  // wall-clock cap of one case's timed steps
+};
+
+struct Result {
+  std::string name;
+  int threads = 1;
+  std::size_t particles = 0;
+  std::uint64_t steps = 0;
+  double seconds = 0.0;
+  double particle_steps_per_s = 0.0;
+  double ns_per_particle_step = 0.0;
+  double contacts_per_particle = 0.0;    // active contact pairs per particle (each pair once)
+  double candidates_per_particle = 0.0;  // candidate pairs (narrow-phase calls) per particle
+  std::uint64_t rebuilds = 0;            // neighbour-list rebuilds during the timed steps
+  std::uint64_t settle_steps = 0;
+  double settle_seconds = 0.0;
+  double ke_per_particle = 0.0;  // J, at the start of the timed steps
+  double bed_height = 0.0;       // m, highest particle centre at the start of the timed steps
+  double bytes_per_particle = 0.0;
+  std::uint64_t hash = 0;  // state hash at the end of the timed steps
+};
+
+// Times `steps` steps of an already settled world, in chunks, stopping early (and saying so in
+// the step count) if the timed steps take longer than `max_seconds`.
+void time_steps(PrismWorld& world, std::uint64_t steps, double max_seconds, Result& r) {
+  const std::size_t n = world.particle_count();
+  r.particles = n;
+  r.ke_per_particle = world.kinetic_energy() / static_cast<double>(std::max<std::size_t>(1, n));
+  r.bed_height = 0.0;
+  for (const auto& p : world.positions()) r.bed_height = std::max(r.bed_height, p.y());
+  const rubble::EngineCounters c0 = world.counters();
+  const std::uint64_t chunk = std::max<std::uint64_t>(1, steps / 20);
+  const auto t0 = Clock::now();
+  for (std::uint64_t done = 0; done < steps;) {
+    const std::uint64_t k = std::min(chunk, steps - done);
+    world.run(k);
+    done += k;
+    if (done < steps && seconds_since(t0) > max_seconds) {
+      fmt::print(stderr, "[{}] stopped after {} of {} steps: over the {} s cap\n", r.name, done, steps,
+                 max_seconds);
+      break;
+    }
+  }
+  r.seconds = seconds_since(t0);
+  const rubble::EngineCounters& c1 = world.counters();
+  const double ps = static_cast<double>(c1.particle_steps - c0.particle_steps);
+  r.steps = c1.steps - c0.steps;
+  r.particle_steps_per_s = ps / r.seconds;
+  r.ns_per_particle_step = 1e9 * r.seconds / ps;
+  r.contacts_per_particle = static_cast<double>(c1.contact_evaluations - c0.contact_evaluations) / ps;
+  r.candidates_per_particle = static_cast<double>(c1.pair_tests - c0.pair_tests) / ps;
+  r.rebuilds = c1.neighbour_rebuilds - c0.neighbour_rebuilds;
+  r.bytes_per_particle = static_cast<double>(world.memory_bytes()) / static_cast<double>(n);
+  r.hash = world.state_hash();
+}
+
+void print_case(const Result& r) {
+  fmt::print(
+      "bench case={} threads={} particles={} particle_steps_per_s={:.0f} ns_per_particle_step={:.1f} "
+      "steps={} seconds={:.3f} contacts_per_particle={:.3f} candidates_per_particle={:.3f} rebuilds={} "
+      "settle_steps={} settle_s={:.2f} ke_per_particle_j={:.3e} bed_top_m={:.4f} bytes_per_particle={:.0f} "
+      "hash={:016x}\n",
+      r.name, r.threads, r.particles, r.particle_steps_per_s, r.ns_per_particle_step, r.steps, r.seconds,
+      r.contacts_per_particle, r.candidates_per_particle, r.rebuilds, r.settle_steps, r.settle_seconds,
+      r.ke_per_particle, r.bed_height, r.bytes_per_particle, r.hash);
+  std::fflush(stdout);
+}
+
+const rubble::BlockSpec kBlock{0.030, 0.020, 0.040};
+
+// --- bed260: the shear-box specimen --------------------------------------------------------
+
+// The settled specimen, as plain state: built and settled once per process (on one thread),
+// then loaded into a fresh world for every thread count, so that every thread count times
+// exactly the same state (the engine is bit-identical across thread counts; the state hash
+// at the end of the timed steps is printed to show it).
+struct Snapshot {
+  double length = 0.0;
+  double height = 0.0;
+  std::vector<rubble::ConvexPolygon> shapes;  // world coordinates
+  std::vector<double> thickness;
+  std::vector<rubble::Vec2> velocity;
+  std::vector<double> angular_velocity;
+  std::uint64_t settle_steps = 0;
+  double settle_seconds = 0.0;
+};
+
+const Snapshot& specimen(const Options& opt) {
+  static std::optional<Snapshot> cache;
+  if (cache) return *cache;
+  Snapshot snap;
+  snap.length = 0.6;
+  snap.height = 1.1;
+  rubble::EngineParams params;
+  params.threads = 1;
+  params.time_step = 5.0e-6;
+  PrismWorld world(params);
+  rubble::add_open_box(world, snap.length, snap.height);
+  rubble::Rng rng(opt.seed);
+  const int placed = rubble::place_random_blocks(world, rng, 260, kBlock, 0.0, snap.length, 0.0, 1.0);
+  fmt::print(stderr, "[bed260] placed {} blocks at random in 0.6 x 1.0 m; settling on 1 thread...\n", placed);
+  // A fall from up to 1 m under mild global damping until the bed has come to rest (kinetic
+  // energy per particle below 1e-5 J), then stronger damping until it is quiet (1e-9 J, about
+  // 0.3 mm/s). Deterministic: the step counts depend only on the state.
+  const auto t0 = Clock::now();
+  world.set_global_damping(5.0);
+  const rubble::SettleResult s1 = rubble::settle(world, scaled(200000, opt.steps_scale, 200), 1.0e-5, 1000);
+  world.set_global_damping(20.0);
+  const rubble::SettleResult s2 = rubble::settle(world, scaled(60000, opt.steps_scale, 200), 1.0e-9, 1000);
+  snap.settle_steps = world.step_count();
+  snap.settle_seconds = seconds_since(t0);
+  double top = 0.0;
+  for (const auto& x : world.positions()) top = std::max(top, x.y());
+  fmt::print(stderr, "[bed260] settled: {} + {} steps in {:.1f} s, KE/particle {:.3e} J ({}), top centre at {:.3f} m\n",
+             s1.steps, s2.steps, snap.settle_seconds, s2.kinetic_energy / placed,
+             s1.settled && s2.settled ? "below thresholds" : "step limit reached", top);
+  snap.shapes = world.world_shapes();
+  snap.thickness = world.thicknesses();
+  snap.velocity = world.velocities();
+  snap.angular_velocity = world.angular_velocities();
+  cache = std::move(snap);
+  return *cache;
+}
+
+Result run_bed260(const std::string& name, int threads, const Options& opt) {
+  const Snapshot& snap = specimen(opt);
+  Result r;
+  r.name = name;
+  r.threads = threads;
+  r.settle_steps = snap.settle_steps;
+  r.settle_seconds = snap.settle_seconds;
+  rubble::EngineParams params;
+  params.threads = threads;
+  params.time_step = 5.0e-6;
+  PrismWorld world(params);
+  rubble::add_open_box(world, snap.length, snap.height);
+  for (std::size_t i = 0; i < snap.shapes.size(); ++i)
+    world.add_particle(snap.shapes[i], snap.thickness[i], snap.velocity[i], snap.angular_velocity[i]);
+  // The loaded bed has no contact history (tangential springs, plastic volume): let it find it
+  // again under damping before the undamped timed steps.
+  world.set_global_damping(20.0);
+  const auto t0 = Clock::now();
+  world.run(scaled(2000, opt.steps_scale, 100));
+  world.set_global_damping(0.0);
+  fmt::print(stderr, "[{}] loaded the settled bed on {} thread(s), {} warm-up steps in {:.2f} s\n", name,
+             threads, world.step_count(), seconds_since(t0));
+
+  const std::uint64_t steps = scaled(40000, opt.steps_scale, 100);
+  fmt::print(stderr, "[{}] timing {} steps...\n", name, steps);
+  time_steps(world, steps, opt.max_seconds, r);
+  return r;
+}
+
+// --- scale_N: brick beds of N blocks ----------------------------------------------------------
+
+Result run_scale(const std::string& name, int target, const Options& opt) {
+  Result r;
+  r.name = name;
+  r.threads = opt.scale_threads;
+  rubble::EngineParams params;
+  params.threads = opt.scale_threads;
+  params.time_step = 5.0e-6;
+  auto world = std::make_unique<PrismWorld>(params);
+
+  const double gap = 0.001;
+  const double jitter = 3.0 * M_PI / 180.0;
+  // Lattice pitch, as place_brick_bed computes it.
+  const double dy = kBlock.height + kBlock.width * std::sin(jitter) + gap;
+  const double dx = kBlock.width + gap + kBlock.height * std::sin(jitter);
+  // Columns for a bed about 1.5 times as wide as tall; as many full rows as fit in the target,
+  // then a partial top row (kept in the brick pattern) to hit the target count exactly.
+  const int columns = std::max(3, static_cast<int>(std::lround(std::sqrt(1.5 * target * dy / dx))));
+  auto full_count = [&](int rows) { return rows * columns - rows / 2; };
+  int rows = 1;
+  while (full_count(rows + 1) <= target) ++rows;
+  const int rest = target - full_count(rows);
+  const double length = columns * dx;
+  const double bed_height = (rows + (rest > 0 ? 1 : 0)) * dy;
+  rubble::add_open_box(*world, length, 1.2 * bed_height + 0.05);
+  rubble::Rng rng(opt.seed + static_cast<std::uint64_t>(target));
+  int placed = rubble::place_brick_bed(*world, rng, columns, rows, kBlock, 0.0, 0.0, gap, jitter);
+  if (rest > 0) {
+    const double x0 = (rows % 2 == 0) ? 0.0 : 0.5 * dx;
+    placed += rubble::place_brick_bed(*world, rng, rest, 1, kBlock, x0, rows * dy, gap, jitter);
+  }
+  fmt::print(stderr, "[{}] brick bed {} columns x {} rows (+{} on top) = {} blocks, box {:.3f} x {:.3f} m\n",
+             name, columns, rows, rest, placed, length, bed_height);
+
+  // Settling. The lattice has to collapse by its gaps (about 2 mm a row): the top of a tall bed
+  // falls tens of centimetres, which takes tens of thousands of steps under 1 g. To keep the
+  // 16000-block case affordable the collapse runs under 5 g with mild global damping until the
+  // kinetic energy per particle is below 2e-6 J (contacts saturated), then the bed relaxes under
+  // 1 g with stronger damping to 1e-9 J. The timed steps are undamped, under 1 g.
+  const auto t0 = Clock::now();
+  const rubble::Vec2 g = params.gravity;
+  world->set_gravity(5.0 * g);
+  world->set_global_damping(5.0);
+  const rubble::SettleResult s1 = rubble::settle(*world, scaled(60000, opt.steps_scale, 100), 2.0e-6, 1000);
+  world->set_gravity(g);
+  world->set_global_damping(20.0);
+  const rubble::SettleResult s2 = rubble::settle(*world, scaled(20000, opt.steps_scale, 100), 1.0e-9, 1000);
+  world->set_global_damping(0.0);
+  r.settle_steps = world->step_count();
+  r.settle_seconds = seconds_since(t0);
+  fmt::print(stderr, "[{}] settled: {} steps (5 g) + {} steps (1 g) in {:.1f} s, KE/particle {:.3e} J ({})\n",
+             name, s1.steps, s2.steps, r.settle_seconds, s2.kinetic_energy / placed,
+             s1.settled && s2.settled ? "below thresholds" : "step limit reached");
+
+  // About the same number of particle-steps for every N (fewer for the largest).
+  const std::uint64_t budget = target >= 16000 ? 8'000'000ULL : 12'000'000ULL;
+  const std::uint64_t steps = scaled(std::max<std::uint64_t>(50, budget / static_cast<std::uint64_t>(target)),
+                                     opt.steps_scale, 20);
+  fmt::print(stderr, "[{}] timing {} steps...\n", name, steps);
+  time_steps(*world, steps, opt.max_seconds, r);
+  return r;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"rubble-bench: particle-steps per second and memory of the DEM step"};
+  const std::vector<std::string> all = {"bed260_t1", "bed260_t2", "scale_250",
+                                        "scale_1000", "scale_4000", "scale_16000"};
+  std::vector<std::string> cases;
+  Options opt;
+  app.add_option("--case", cases, "case to run (repeatable); default: all")
+      ->check(CLI::IsMember(all));
+  app.add_option("--steps-scale", opt.steps_scale, "multiply every step count (e.g. 0.05 for a smoke run)")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--threads", opt.scale_threads, "worker threads of the scale_* cases")
+      ->check(CLI::Range(1, 256));
+  app.add_option("--seed", opt.seed, "seed of the bed builders");
+  app.add_option("--max-seconds", opt.max_seconds, "wall-clock cap of one case's timed steps, s")
+      ->check(CLI::PositiveNumber);
+  CLI11_PARSE(app, argc, argv);
+  if (cases.empty()) cases = all;
+  // Run in the canonical order, once each.
+  std::vector<std::string> selected;
+  for (const auto& c : all)
+    if (std::find(cases.begin(), cases.end(), c) != cases.end()) selected.push_back(c);
+
+  const long rss_start = proc_status_kib("VmRSS");
+  std::vector<Result> results;
+  std::optional<long> vmhwm_16000;
+  try {
+    for (const auto& name : selected) {
+      Result r;
+      if (name == "bed260_t1") {
+        r = run_bed260(name, 1, opt);
+      } else if (name == "bed260_t2") {
+        r = run_bed260(name, 2, opt);
+      } else {
+        const int n = std::stoi(name.substr(name.find('_') + 1));
+        r = run_scale(name, n, opt);
+        if (n == 16000) vmhwm_16000 = proc_status_kib("VmHWM");
+      }
+      print_case(r);
+      results.push_back(r);
+    }
+  } catch (const rubble::Error& e) {
+    fmt::print(stderr, "rubble-bench: {}\n", e.what());
+    return 1;
+  }
+
+  auto find = [&](const std::string& name) -> const Result* {
+    for (const auto& r : results)
+      if (r.name == name) return &r;
+    return nullptr;
+  };
+  const Result* s250 = find("scale_250");
+  const Result* s16k = find("scale_16000");
+  if (s250 && s16k) {
+    fmt::print("bench case=scaling ratio_16000_over_250={:.3f} ns_250={:.1f} ns_16000={:.1f}\n",
+               s16k->ns_per_particle_step / s250->ns_per_particle_step, s250->ns_per_particle_step,
+               s16k->ns_per_particle_step);
+  }
+  if (s16k && vmhwm_16000) {
+    const bool alone = selected.size() == 1;
+    fmt::print("bench case=memory particles={} bytes_per_particle={:.0f} vmhwm_kib={} vmhwm_scope={} "
+               "vmrss_at_start_kib={}\n",
+               s16k->particles, s16k->bytes_per_particle, *vmhwm_16000, alone ? "case" : "whole_process",
+               rss_start);
+  }
+
+  // Human-readable summary.
+  fmt::print("\n{:<12} {:>3} {:>6} {:>14} {:>10} {:>9} {:>8} {:>9} {:>9}\n", "case", "thr", "N", "p-steps/s",
+             "ns/p-step", "contacts", "rebuilds", "B/part", "wall s");
+  for (const auto& r : results) {
+    fmt::print("{:<12} {:>3} {:>6} {:>14.0f} {:>10.1f} {:>9.2f} {:>8} {:>9.0f} {:>9.2f}\n", r.name, r.threads,
+               r.particles, r.particle_steps_per_s, r.ns_per_particle_step, r.contacts_per_particle,
+               r.rebuilds, r.bytes_per_particle, r.seconds);
+  }
+  const Result* t1 = find("bed260_t1");
+  const Result* t2 = find("bed260_t2");
+  if (t1) fmt::print("target: bed260 on 1 thread >= 1.5e6 particle-steps/s: {:.3g} ({})\n",
+                     t1->particle_steps_per_s, t1->particle_steps_per_s >= 1.5e6 ? "met" : "NOT met");
+  if (t1 && t2) fmt::print("bed260: 2-thread speed-up {:.2f}x, same state after the timed steps: {}\n",
+                           t2->particle_steps_per_s / t1->particle_steps_per_s,
+                           t1->hash == t2->hash ? "yes" : "NO");
+  if (s250 && s16k) {
+    const double ratio = s16k->ns_per_particle_step / s250->ns_per_particle_step;
+    fmt::print("target: ns/particle-step 16000 / 250 <= 1.5: {:.2f} ({})\n", ratio, ratio <= 1.5 ? "met" : "NOT met");
+  }
+  if (s16k && vmhwm_16000)
+    fmt::print("memory: {:.0f} B/particle (target <= 2048), VmHWM {} KiB ({})\n", s16k->bytes_per_particle,
+               *vmhwm_16000, selected.size() == 1 ? "this case alone" : "whole process peak, all cases");
+  return 0;
+}
