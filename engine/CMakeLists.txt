@@ -1,5 +1,8 @@
 # rubble_engine: the simulation library. Knows nothing of gRPC or SQLite, reads no files, the
 # environment or the clock: a scene arrives as a value.
+# CGAL (header-only since 5.0) supplies the exact orientation predicate of the breakage split.
+find_package(CGAL REQUIRED)
+
 add_library(rubble_engine
   src/error.cpp
   src/rng.cpp
@@ -8,12 +11,13 @@ add_library(rubble_engine
   src/overlap.cpp
   src/world.cpp
   src/bed.cpp
+  src/breakage.cpp
 )
 add_library(rubble::engine ALIAS rubble_engine)
 target_include_directories(rubble_engine PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_compile_features(rubble_engine PUBLIC cxx_std_20)
-target_link_libraries(rubble_engine PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE fmt::fmt)
+target_link_libraries(rubble_engine PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE fmt::fmt CGAL::CGAL)
 target_compile_definitions(rubble_engine PUBLIC
   RUBBLE_VERSION="${PROJECT_VERSION}" RUBBLE_GIT_REVISION="${RUBBLE_GIT_REVISION}")
 if(RUBBLE_NATIVE)

@@ -17,5 +17,7 @@ rubble_add_test(test_geometry    LABELS unit         SOURCES unit/test_geometry.
 rubble_add_test(test_contact_law LABELS unit         SOURCES unit/test_contact_law.cpp)
 rubble_add_test(test_verification LABELS verification SOURCES unit/test_verification.cpp)
 rubble_add_test(test_world       LABELS unit         SOURCES unit/test_world.cpp)
+rubble_add_test(test_breakage    LABELS unit         SOURCES unit/test_breakage.cpp)
+rubble_add_test(test_breakage_world LABELS unit     SOURCES unit/test_breakage_world.cpp)
 
 add_subdirectory(bench)

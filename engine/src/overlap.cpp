@@ -15,18 +15,27 @@ struct ClipBuffer {
 };
 
 // Clip `in` by the half-plane left of the directed line a -> b (cross(b - a, x - a) >= 0).
-// Coordinates are relative to a common local origin.
-inline void clip(const ClipBuffer& in, const Vec2& a, const Vec2& b, ClipBuffer& out) noexcept {
-  out.n = 0;
+// Coordinates are relative to a common local origin. Returns 0 when the half-plane holds all
+// of `in` (nothing written: the caller keeps `in`), 1 when `out` holds the clipped polygon
+// (possibly with fewer than three vertices: no overlap).
+inline int clip(const ClipBuffer& in, const Vec2& a, const Vec2& b, ClipBuffer& out) noexcept {
   const Vec2 e = b - a;
   const int n = in.n;
-  double ds = cross(e, in.p[n - 1] - a);
+  double d[kClipCapacity];
+  bool all_inside = true;
+  for (int k = 0; k < n; ++k) {
+    d[k] = cross(e, in.p[k] - a);
+    all_inside = all_inside && d[k] >= 0.0;
+  }
+  if (all_inside) return 0;
+  out.n = 0;
+  double ds = d[n - 1];
   for (int k = 0; k < n; ++k) {
     // The edge from s = in.p[k-1] to in.p[k], labelled in.label[k-1].
     const int ks = (k == 0) ? n - 1 : k - 1;
     const Vec2& s = in.p[ks];
     const Vec2& t = in.p[k];
-    const double dt = cross(e, t - a);
+    const double dt = d[k];
     const unsigned char ls = in.label[ks];
     if (ds >= 0.0) {
       out.p[out.n] = s;
@@ -43,6 +52,7 @@ inline void clip(const ClipBuffer& in, const Vec2& a, const Vec2& b, ClipBuffer&
     }
     ds = dt;
   }
+  return 1;
 }
 
 }  // namespace
@@ -63,7 +73,7 @@ OverlapGeometry polygon_overlap(const Vec2* a, int na, const Vec2* b, int nb) no
   for (int k = 0; k < nb; ++k) {
     const Vec2 p0 = b[k] - o;
     const Vec2 p1 = b[(k + 1 == nb) ? 0 : k + 1] - o;
-    clip(*cur, p0, p1, *nxt);
+    if (clip(*cur, p0, p1, *nxt) == 0) continue;  // this edge of B does not cut
     std::swap(cur, nxt);
     if (cur->n < 3) return g;
   }

@@ -49,6 +49,10 @@ void validate(const EngineParams& p) {
   require_range("gravity.y", p.gravity.y(), "m/s^2", -1.0e3, 1.0e3);
   require_range("global_damping", p.global_damping, "1/s", 0.0, 1.0e6);
   require_range("neighbour_skin", p.neighbour_skin, "m", 0.0, 10.0);
+  if (p.parallel_min_items < 1) {
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("parallel_min_items = {} must be at least 1", p.parallel_min_items));
+  }
   if (p.threads < 1 || p.threads > 1024) {
     throw Error(ErrorCode::invalid_input,
                 fmt::format("threads = {} is outside the allowed range [1, 1024]", p.threads));

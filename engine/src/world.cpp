@@ -1,6 +1,8 @@
 #include "rubble/world.hpp"
 
 #include <algorithm>
+#include <atomic>
+#include <mutex>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -25,11 +27,25 @@ std::size_t bytes_of(const std::vector<T>& v) noexcept {
   return v.capacity() * sizeof(T);
 }
 
+// f(i) for i in [0, n): serially when one thread is asked for or the loop is short (entering an
+// OpenMP region costs microseconds, a whole step of a 260-block bed about 60), otherwise over
+// `threads` threads. Each i writes only its own data, so the result is the same either way.
+template <class F>
+void parallel_for(int n, int threads, int min_parallel, F&& f) {
+  if (threads <= 1 || n < min_parallel) {
+    for (int i = 0; i < n; ++i) f(i);
+    return;
+  }
+#pragma omp parallel for schedule(static) num_threads(threads)
+  for (int i = 0; i < n; ++i) f(i);
+}
+
 }  // namespace
 
 template <class Mode>
 World<Mode>::World(const EngineParams& params) : params_(params) {
   validate(params_);
+  breakage_.internal_cohesion = std::numeric_limits<double>::infinity();
   particle_material_ = params_.particle_material();
   wall_material_ = params_.wall_material();
 }
@@ -43,35 +59,62 @@ std::uint32_t World<Mode>::add_particle(const Shape& world_shape, double thickne
   const std::size_t index = position_.size();
   validate(world_shape, fmt::format("particle {}: shape", index));
   require_positive(fmt::format("particle {}: thickness", index), thickness, "m");
+  position_.emplace_back();
+  orientation_.emplace_back();
+  velocity_.emplace_back();
+  angular_velocity_.emplace_back();
+  force_.push_back(Mode::zero());
+  torque_.push_back({});
+  mass_.emplace_back();
+  inv_mass_.emplace_back();
+  inertia_.emplace_back();
+  inv_inertia_.emplace_back();
+  thickness_.push_back(thickness);
+  length_scale_.emplace_back();
+  radius_.emplace_back();
+  body_shape_.emplace_back();
+  world_shape_.emplace_back();
+  box_.emplace_back();
+  ref_position_.emplace_back();
+  ref_orientation_.emplace_back();
+  id_.emplace_back();
+  generation_.emplace_back();
+  const auto i = static_cast<std::uint32_t>(index);
+  set_particle_shape(i, world_shape, velocity, angular_velocity,
+                     params_.density * thickness * area(world_shape), 0);
+  rebuild_requested_ = true;
+  if (initialized_) check_time_step();
+  return i;
+}
+
+// (Re)defines particle i from a shape in world coordinates: body frame at its centroid,
+// orientation zero, a new id. The mass is given so that a split can conserve it exactly.
+template <class Mode>
+void World<Mode>::set_particle_shape(std::uint32_t i, const Shape& world_shape, const Vec& velocity,
+                                     AngularVelocity angular_velocity, double mass, int generation) {
   const Vec c = centroid(world_shape);
   const Shape body = translated(world_shape, -c);
   const double a = area(body);
-  const double m = params_.density * thickness * a;
-  const double j = params_.density * thickness * polar_moment(body);
-
-  position_.push_back(c);
-  orientation_.push_back(Orientation{});
-  velocity_.push_back(velocity);
-  angular_velocity_.push_back(angular_velocity);
-  force_.push_back(Mode::zero());
-  torque_.push_back({});
-  mass_.push_back(m);
-  inv_mass_.push_back(1.0 / m);
-  inertia_.push_back(j);
-  inv_inertia_.push_back(1.0 / j);
-  thickness_.push_back(thickness);
-  length_scale_.push_back(std::sqrt(a / M_PI));
-  radius_.push_back(circumradius(body, Vec2::Zero()));
-  body_shape_.push_back(body);
-  world_shape_.push_back(world_shape);
-  box_.push_back(Mode::bounds(world_shape));
-  ref_position_.push_back(c);
-  ref_orientation_.push_back(Orientation{});
-  id_.push_back(next_id_++);
-  generation_.push_back(0);
-  rebuild_requested_ = true;
-  if (initialized_) check_time_step();
-  return static_cast<std::uint32_t>(index);
+  const double t = thickness_[i];
+  position_[i] = c;
+  orientation_[i] = Orientation{};
+  velocity_[i] = velocity;
+  angular_velocity_[i] = angular_velocity;
+  mass_[i] = mass;
+  inv_mass_[i] = 1.0 / mass;
+  // Polar moment of the uniform prism, scaled to the given mass.
+  inertia_[i] = mass * polar_moment(body) / a;
+  inv_inertia_[i] = 1.0 / inertia_[i];
+  (void)t;
+  length_scale_[i] = std::sqrt(a / M_PI);
+  radius_[i] = circumradius(body, Vec2::Zero());
+  body_shape_[i] = body;
+  world_shape_[i] = world_shape;
+  box_[i] = Mode::bounds(world_shape);
+  ref_position_[i] = c;
+  ref_orientation_[i] = Orientation{};
+  id_[i] = next_id_++;
+  generation_[i] = generation;
 }
 
 template <class Mode>
@@ -187,20 +230,31 @@ void World<Mode>::set_particle_velocity(std::uint32_t i, const Vec& v, AngularVe
   angular_velocity_.at(i) = w;
 }
 
+template <class Mode>
+void World<Mode>::set_breakage(const BreakageParams& breakage) {
+  validate(breakage);
+  breakage_ = breakage;
+}
+
 // ---------------------------------------------------------------------------------------------
 // Time step
 
 template <class Mode>
-double World<Mode>::critical_time_step() const {
-  double dt = std::numeric_limits<double>::infinity();
+double World<Mode>::critical_time_step_of(const Shape& shape, double thickness) const {
   const double zeta = params_.damping_ratio;
   const double damping_factor = std::sqrt(1.0 + zeta * zeta) - zeta;
-  for (std::size_t i = 0; i < position_.size(); ++i) {
-    const double face = longest_edge(body_shape_[i]) * thickness_[i];
-    const double k = contact_stiffness(params_.youngs_modulus, face, length_scale_[i]);
-    const double omega = std::sqrt(k / mass_[i]);
-    dt = std::min(dt, 2.0 / omega * damping_factor);
-  }
+  const double a = area(shape);
+  const double face = longest_edge(shape) * thickness;
+  const double k = contact_stiffness(params_.youngs_modulus, face, std::sqrt(a / M_PI));
+  const double m = params_.density * thickness * a;
+  return 2.0 * std::sqrt(m / k) * damping_factor;
+}
+
+template <class Mode>
+double World<Mode>::critical_time_step() const {
+  double dt = std::numeric_limits<double>::infinity();
+  for (std::size_t i = 0; i < position_.size(); ++i)
+    dt = std::min(dt, critical_time_step_of(body_shape_[i], thickness_[i]));
   return dt;
 }
 
@@ -237,6 +291,9 @@ void World<Mode>::step() {
   if (needs_rebuild()) rebuild_neighbours();
   compute_contacts();
   accumulate_forces();
+  counters_.contact_evaluations += static_cast<std::uint64_t>(active_contacts_);
+  if (breakage_.enabled() && (counters_.steps + 1) % static_cast<std::uint64_t>(breakage_.check_interval) == 0)
+    breakage_pass();
   kick(0.5 * dt);
   ++counters_.steps;
   counters_.particle_steps += position_.size();
@@ -261,12 +318,10 @@ template <class Mode>
 void World<Mode>::kick(double h) {
   const int n = static_cast<int>(position_.size());
   const Vec g = params_.gravity;
-  const int nt = params_.threads;
-#pragma omp parallel for schedule(static) num_threads(nt) if (nt > 1 && n > 64)
-  for (int i = 0; i < n; ++i) {
+  parallel_for(n, params_.threads, params_.parallel_min_items, [&](int i) {
     velocity_[i] += h * (force_[i] * inv_mass_[i] + g);
     angular_velocity_[i] += h * torque_[i] * inv_inertia_[i];
-  }
+  });
   for (Boundary<Mode>& b : boundaries_) {
     if (b.kind != BoundaryKind::lid) continue;
     // Free in y and rotation; the external force is the load N straight down (own weight included).
@@ -278,19 +333,13 @@ void World<Mode>::kick(double h) {
 template <class Mode>
 void World<Mode>::drift(double dt) {
   const int n = static_cast<int>(position_.size());
-  const int nt = params_.threads;
-  int bad = -1;
-#pragma omp parallel for schedule(static) num_threads(nt) if (nt > 1 && n > 64) reduction(max : bad)
-  for (int i = 0; i < n; ++i) {
+  // Drift and place each particle in one pass over its data.
+  parallel_for(n, params_.threads, params_.parallel_min_items, [&](int i) {
     position_[i] += dt * velocity_[i];
     orientation_[i] = Mode::advance(orientation_[i], angular_velocity_[i], dt);
-    if (!position_[i].allFinite() || !std::isfinite(orientation_[i])) bad = std::max(bad, i);
-  }
-  if (bad >= 0) {
-    throw Error(ErrorCode::numerical_blowup,
-                fmt::format("particle {} has a non-finite position at t = {:.9g} s (step {})", bad, time_,
-                            counters_.steps));
-  }
+    Mode::place(body_shape_[i], position_[i], orientation_[i], world_shape_[i]);
+    box_[i] = Mode::bounds(world_shape_[i]);
+  });
   const double t_mid = time_ + 0.5 * dt;
   for (Boundary<Mode>& b : boundaries_) {
     if (b.kind == BoundaryKind::driven) {
@@ -314,11 +363,11 @@ void World<Mode>::drift(double dt) {
 template <class Mode>
 void World<Mode>::place_all() {
   const int n = static_cast<int>(position_.size());
-  const int nt = params_.threads;
-#pragma omp parallel for schedule(static) num_threads(nt) if (nt > 1 && n > 64)
-  for (int i = 0; i < n; ++i) {
-    Mode::place(body_shape_[i], position_[i], orientation_[i], world_shape_[i]);
-    box_[i] = Mode::bounds(world_shape_[i]);
+  if (!initialized_) {  // afterwards drift() places the particles as it moves them
+    for (int i = 0; i < n; ++i) {
+      Mode::place(body_shape_[i], position_[i], orientation_[i], world_shape_[i]);
+      box_[i] = Mode::bounds(world_shape_[i]);
+    }
   }
   for (Boundary<Mode>& b : boundaries_) {
     if (b.kind == BoundaryKind::fixed && initialized_) continue;
@@ -332,17 +381,20 @@ void World<Mode>::place_all() {
 
 template <class Mode>
 bool World<Mode>::needs_rebuild() const {
-  if (rebuild_requested_) return true;
   const double limit = 0.5 * skin_;
-  const int n = static_cast<int>(position_.size());
-  const int nt = params_.threads;
+  const std::size_t n = position_.size();
   double worst = 0.0;
-#pragma omp parallel for schedule(static) num_threads(nt) if (nt > 1 && n > 64) reduction(max : worst)
-  for (int i = 0; i < n; ++i) {
-    worst = std::max(worst, Mode::displacement(position_[i], orientation_[i], ref_position_[i],
-                                               ref_orientation_[i], radius_[i]));
+  for (std::size_t i = 0; i < n; ++i) {
+    const double d = Mode::displacement(position_[i], orientation_[i], ref_position_[i],
+                                        ref_orientation_[i], radius_[i]);
+    worst = std::max(worst, d);
+    if (!std::isfinite(d)) {  // also the engine's check for a blown-up state
+      throw Error(ErrorCode::numerical_blowup,
+                  fmt::format("particle {} has a non-finite position at t = {:.9g} s (step {})", i, time_,
+                              counters_.steps));
+    }
   }
-  if (worst > limit) return true;
+  if (rebuild_requested_ || worst > limit) return true;
   for (std::size_t k = 0; k < boundaries_.size(); ++k) {
     const Boundary<Mode>& b = boundaries_[k];
     if (Mode::displacement(b.position, b.orientation, boundary_ref_position_[k],
@@ -462,12 +514,9 @@ void World<Mode>::rebuild_neighbours() {
 template <class Mode>
 void World<Mode>::compute_contacts() {
   const int np = static_cast<int>(pairs_.size());
-  const int nt = params_.threads;
   const double dt = params_.time_step;
-  double depth = 0.0;
-  int active = 0;
-#pragma omp parallel for schedule(static) num_threads(nt) if (nt > 1 && np > 128) reduction(max : depth) reduction(+ : active)
-  for (int k = 0; k < np; ++k) {
+  const double inv_density = 1.0 / params_.density;
+  parallel_for(np, params_.threads, params_.parallel_min_items, [&](int k) {
     ContactPair<Mode>& p = pairs_[k];
     const std::uint32_t i = p.i;
     ContactGeometry<Mode::dim> g;
@@ -494,14 +543,16 @@ void World<Mode>::compute_contacts() {
       }
       mat = &particle_material_;
     }
-    if (!(g.volume > 0.0)) {
+    // Overlaps below 1e-12 of the particle's volume are round-off, not contact: two fragments
+    // of one split share their cut edge exactly and start without overlap.
+    if (!(g.volume > 1e-12 * mass_[i] * inv_density)) {
       if (p.active) {
         p.history.reset();
         p.active = false;
         p.normal_force = 0.0;
         p.force = Mode::zero();
       }
-      continue;
+      return;
     }
     const Vec vi = Mode::point_velocity(velocity_[i], angular_velocity_[i], g.point - position_[i]);
     in.volume = g.volume;
@@ -516,13 +567,8 @@ void World<Mode>::compute_contacts() {
     p.contact_area = g.contact_area;
     p.normal_force = f.normal;
     p.active = true;
-    ++active;
-    depth = std::max(depth, g.depth());
-  }
+  });
   counters_.pair_tests += static_cast<std::uint64_t>(np);
-  counters_.contact_evaluations += static_cast<std::uint64_t>(active);
-  max_depth_ = depth;
-  active_contacts_ = active;
 }
 
 template <class Mode>
@@ -536,8 +582,12 @@ void World<Mode>::accumulate_forces() {
     b.contacts = 0;
   }
   // Fixed order: the sorted pair list.
+  double depth = 0.0;
+  int active = 0;
   for (const ContactPair<Mode>& p : pairs_) {
     if (!p.active) continue;
+    ++active;
+    depth = std::max(depth, p.volume / p.contact_area);
     const Vec& f = p.force;
     force_[p.i] -= f;
     torque_[p.i] -= Mode::moment(p.point - position_[p.i], f);
@@ -551,6 +601,8 @@ void World<Mode>::accumulate_forces() {
       torque_[p.j] += Mode::moment(p.point - position_[p.j], f);
     }
   }
+  max_depth_ = depth;
+  active_contacts_ = active;
   if (params_.global_damping > 0.0) {
     const double c = params_.global_damping;
     for (std::size_t i = 0; i < n; ++i) {
@@ -558,6 +610,221 @@ void World<Mode>::accumulate_forces() {
       torque_[i] -= (c * inertia_[i]) * angular_velocity_[i];
     }
   }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Breakage (SPEC.md section 4)
+//
+// Runs after the contact forces of the step are known. Each particle below the generation limit
+// with at least two active contacts is searched for its failure plane (in parallel: every
+// particle writes only its own result); the failures are then applied in particle order, which
+// keeps the result independent of the thread count. A split replaces the parent by one fragment
+// at its index and appends the other, hands each contact to the fragment that holds its point,
+// and re-sums the forces so that the second half-kick of the step sees the fragments.
+//
+// Time step: a candidate plane whose fragments would have a critical time step below
+// time_step / time_step_safety is refused (counted in refused_time_step); the search moves on to
+// the next failing plane, and a particle with no admissible plane does not break
+// (refused_failures). A fragment therefore never makes the run unstable.
+
+template <class Mode>
+void World<Mode>::breakage_pass() {
+  ++breakage_counters_.passes;
+  const std::size_t n = position_.size();
+  // Incidence lists of active contacts, in pair order.
+  incidence_start_.assign(n + 1, 0);
+  for (const ContactPair<Mode>& p : pairs_) {
+    if (!p.active) continue;
+    ++incidence_start_[p.i + 1];
+    if (!p.with_boundary()) ++incidence_start_[p.j + 1];
+  }
+  for (std::size_t i = 0; i < n; ++i) incidence_start_[i + 1] += incidence_start_[i];
+  incidence_.resize(incidence_start_[n]);
+  {
+    std::vector<std::uint32_t> fill(incidence_start_.begin(), incidence_start_.end() - 1);
+    for (std::uint32_t k = 0; k < pairs_.size(); ++k) {
+      const ContactPair<Mode>& p = pairs_[k];
+      if (!p.active) continue;
+      incidence_[fill[p.i]++] = k;
+      if (!p.with_boundary()) incidence_[fill[p.j]++] = k;
+    }
+  }
+
+  const double min_dt = params_.time_step / params_.time_step_safety;
+  struct Failure {
+    std::uint32_t particle;
+    FailureSearch search;
+    std::int64_t contact_particle;
+    int contact_boundary;
+  };
+  std::vector<Failure> failures;
+  std::mutex failures_mutex;
+  std::atomic<std::uint64_t> checks{0}, candidates{0}, few{0}, gen{0}, refused{0}, refused_dt{0};
+  constexpr auto relaxed = std::memory_order_relaxed;
+  // The search is the expensive part of breakage: parallel from fewer particles than the rest.
+  parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
+    const auto i = static_cast<std::uint32_t>(ii);
+    const std::uint32_t begin = incidence_start_[i], end = incidence_start_[i + 1];
+    if (end - begin < 2) {
+      few.fetch_add(1, relaxed);
+      return;
+    }
+    if (generation_[i] >= breakage_.generation_limit) {
+      gen.fetch_add(1, relaxed);
+      return;
+    }
+    thread_local std::vector<Load> loads;
+    loads.clear();
+    for (std::uint32_t k = begin; k < end; ++k) {
+      const ContactPair<Mode>& p = pairs_[incidence_[k]];
+      // The pair stores the force on j; particle i of the pair feels the opposite.
+      loads.push_back({p.point, p.i == i ? Vec(-p.force) : p.force, static_cast<int>(incidence_[k])});
+    }
+    std::uint64_t dt_refusals = 0;
+    const double t = thickness_[i];
+    auto admissible = [&](const Shape& a, const Shape& b) {
+      if (critical_time_step_of(a, t) < min_dt || critical_time_step_of(b, t) < min_dt) {
+        ++dt_refusals;
+        return false;
+      }
+      return true;
+    };
+    FailureSearch r = find_failure_plane(world_shape_[i], t, loads, breakage_, admissible);
+    checks.fetch_add(1, relaxed);
+    candidates.fetch_add(static_cast<std::uint64_t>(r.evaluated), relaxed);
+    refused.fetch_add(static_cast<std::uint64_t>(r.rejected), relaxed);
+    refused_dt.fetch_add(dt_refusals, relaxed);
+    if (r.max_failure >= 0.0) {
+      Failure f{i, std::move(r), -1, -1};
+      if (f.search.best) {
+        const ContactPair<Mode>& cp = pairs_[static_cast<std::size_t>(f.search.best->contact)];
+        if (cp.with_boundary()) {
+          f.contact_boundary = static_cast<int>(cp.boundary());
+        } else {
+          f.contact_particle = static_cast<std::int64_t>(id_[cp.i == i ? cp.j : cp.i]);
+        }
+      }
+      std::lock_guard<std::mutex> lock(failures_mutex);
+      failures.push_back(std::move(f));
+    }
+  });
+  std::sort(failures.begin(), failures.end(),
+            [](const Failure& x, const Failure& y) { return x.particle < y.particle; });
+  breakage_counters_.particle_checks += checks.load();
+  breakage_counters_.candidates += candidates.load();
+  breakage_counters_.skipped_few_contacts += few.load();
+  breakage_counters_.skipped_generation += gen.load();
+  breakage_counters_.refused_planes += refused.load();
+  breakage_counters_.refused_time_step += refused_dt.load();
+
+  bool any = false;
+  for (const Failure& f : failures) {
+    const std::uint32_t i = f.particle;
+    if (!f.search.best || !f.search.fragments) {
+      ++breakage_counters_.refused_failures;
+      continue;
+    }
+    const CandidatePlane& c = *f.search.best;
+    const auto& [left, right] = *f.search.fragments;
+    // Fragment [0] (kept at index i) is the critical part: the one the failure was evaluated on.
+    const Shape& keep = c.side > 0 ? left : right;
+    const Shape& other = c.side > 0 ? right : left;
+    BreakageEvent<Mode> e;
+    e.time = time_;
+    e.shear_displacement = shear_displacement_;
+    e.parent_id = id_[i];
+    e.parent_generation = generation_[i];
+    e.plane_point = c.origin;
+    e.plane_end = c.end;
+    e.plane_normal = c.fragment_normal();
+    e.shear_stress = c.shear_stress;
+    e.normal_stress = c.normal_stress;
+    e.failure = c.failure;
+    e.contact_particle = f.contact_particle;
+    e.contact_boundary = f.contact_boundary;
+    if (!apply_split(i, keep, other, c.origin, c.end)) continue;
+    e.fragment_ids[0] = id_[i];
+    e.fragment_ids[1] = id_.back();
+    events_.push_back(e);
+    ++breakage_counters_.splits;
+    any = true;
+  }
+  if (any) accumulate_forces();
+}
+
+template <class Mode>
+bool World<Mode>::split_particle(std::uint32_t i, const Vec& a, const Vec& b) {
+  const double min_area = breakage_.min_fragment_area_fraction * area(world_shape_.at(i));
+  const auto parts = split_polygon(world_shape_[i], a, b, min_area);
+  if (!parts) return false;
+  return apply_split(i, parts->first, parts->second, a, b);
+}
+
+template <class Mode>
+bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& append, const Vec& a,
+                              const Vec& b) {
+  const Vec xp = position_[i];
+  const Vec vp = velocity_[i];
+  const AngularVelocity wp = angular_velocity_[i];
+  const double mp = mass_[i];
+  const int generation = generation_[i] + 1;
+  const double area_keep = area(keep), area_append = area(append);
+  // Exact mass conservation: the second fragment takes what the first does not.
+  const double m_keep = mp * area_keep / (area_keep + area_append);
+  const double m_append = mp - m_keep;
+  const Vec c_keep = centroid(keep), c_append = centroid(append);
+  const auto j = static_cast<std::uint32_t>(position_.size());
+
+  // Append the second fragment (same thickness), then redefine the parent as the first.
+  position_.emplace_back();
+  orientation_.emplace_back();
+  velocity_.emplace_back();
+  angular_velocity_.emplace_back();
+  force_.push_back(Mode::zero());
+  torque_.push_back({});
+  mass_.emplace_back();
+  inv_mass_.emplace_back();
+  inertia_.emplace_back();
+  inv_inertia_.emplace_back();
+  thickness_.push_back(thickness_[i]);
+  length_scale_.emplace_back();
+  radius_.emplace_back();
+  body_shape_.emplace_back();
+  world_shape_.emplace_back();
+  box_.emplace_back();
+  ref_position_.emplace_back();
+  ref_orientation_.emplace_back();
+  id_.emplace_back();
+  generation_.emplace_back();
+  set_particle_shape(i, keep, Mode::point_velocity(vp, wp, c_keep - xp), wp, m_keep, generation);
+  set_particle_shape(j, append, Mode::point_velocity(vp, wp, c_append - xp), wp, m_append, generation);
+
+  // Contacts: those whose point lies on the appended fragment's side of the cut move to it.
+  const Vec dir = b - a;
+  const double side_append = cross(dir, c_append - a);
+  for (ContactPair<Mode>& p : pairs_) {
+    const bool involves = p.i == i || (!p.with_boundary() && p.j == i);
+    if (!involves) continue;
+    if (!p.active) continue;  // candidates without contact are found again by the rebuild
+    const double s = cross(dir, p.point - a);
+    if (s * side_append <= 0.0) continue;  // on the kept side (or on the cut: kept)
+    if (p.with_boundary()) {
+      p.i = j;
+    } else if (p.j == i) {
+      p.j = j;  // (p.i, i) -> (p.i, j), still p.i < j
+    } else {
+      // (i, q) -> (q, j): the pair's bodies swap roles, so its vectors change sign.
+      p.i = p.j;
+      p.j = j;
+      p.normal = -p.normal;
+      p.force = -p.force;
+      p.history.tangential_force = -p.history.tangential_force;
+    }
+  }
+  std::sort(pairs_.begin(), pairs_.end(),
+            [](const ContactPair<Mode>& x, const ContactPair<Mode>& y) { return x.key() < y.key(); });
+  rebuild_requested_ = true;
+  return true;
 }
 
 // ---------------------------------------------------------------------------------------------

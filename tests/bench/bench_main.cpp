@@ -5,17 +5,22 @@
 //   rubble-bench --steps-scale 0.05   quick smoke run (all step counts scaled)
 //
 // Cases
-//   bed260_t1, bed260_t2   the shear-box specimen: ~260 blocks of 30 x 20 x 40 mm placed at
-//                          random over 0.6 x 1.0 m in an open box 0.6 m wide, settled with global
-//                          damping, then timed undamped on 1 and 2 threads. The bed is built and
-//                          settled once per thread count from the same seed (the engine is
-//                          bit-identical across thread counts; the state hash is printed).
-//   scale_250 ... 16000    jittered brick beds of N blocks (aspect ~3:2 wide:tall) in an open
-//                          box, settled a short while, then timed: cost per particle-step vs N.
+//   bed260_t1, bed260_t2   the shear-box specimen: 260 blocks of 30 x 20 x 40 mm placed at
+//                          random over 0.6 x 1.0 m in an open box 0.6 m wide and 1.1 m tall,
+//                          settled under global damping (once per process, on one thread), then
+//                          loaded into a world with 1 or 2 threads and timed undamped. Both
+//                          thread counts time the same state; the engine is bit-identical across
+//                          thread counts, so the state hashes after the timed steps agree.
+//   scale_250 ... 16000    jittered brick beds (3 degrees, 1 mm gaps) of exactly N blocks, about
+//                          1.5 times as wide as tall, in an open box; collapsed under 5 g, relaxed
+//                          under 1 g, then timed undamped: cost per particle-step against N.
+//                          On --threads threads (default 1).
 //
 // Output: one line per case on stdout,
 //   bench case=<name> threads=<n> particles=<N> particle_steps_per_s=<x> [key=value ...]
-// then `bench case=scaling ...`, `bench case=memory ...` and a human-readable table.
+// then `bench case=scaling ...`, `bench case=memory ...` and a human-readable table. The timed
+// steps run in ~20 chunks; best_chunk_ns_per_particle_step is the fastest chunk, a figure less
+// sensitive to other load on a shared machine than the overall mean.
 // Progress goes to stderr.
 #include <algorithm>
 #include <chrono>
@@ -23,7 +28,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <fstream>
-#include <map>
+#include <limits>
 #include <memory>
 #include <optional>
 #include <sstream>
@@ -34,7 +39,6 @@
 #include <fmt/format.h>
 
 #include "rubble/bed.hpp"
-#include "rubble/error.hpp"
 #include "rubble/params.hpp"
 #include "rubble/rng.hpp"
 #include "rubble/world.hpp"
@@ -83,6 +87,7 @@ struct Result {
   double seconds = 0.0;
   double particle_steps_per_s = 0.0;
   double ns_per_particle_step = 0.0;
+  double best_chunk_ns = 0.0;            // ns per particle-step of the fastest of ~20 chunks
   double contacts_per_particle = 0.0;    // active contact pairs per particle (each pair once)
   double candidates_per_particle = 0.0;  // candidate pairs (narrow-phase calls) per particle
   std::uint64_t rebuilds = 0;            // neighbour-list rebuilds during the timed steps
@@ -90,8 +95,10 @@ struct Result {
   double settle_seconds = 0.0;
   double ke_per_particle = 0.0;  // J, at the start of the timed steps
   double bed_height = 0.0;       // m, highest particle centre at the start of the timed steps
+  double max_depth = 0.0;        // m, deepest overlap (V / A_c) of the last timed step
   double bytes_per_particle = 0.0;
   std::uint64_t hash = 0;  // state hash at the end of the timed steps
+  bool settled = false;    // the settling phases ended on their energy thresholds
 };
 
 // Times `steps` steps of an already settled world, in chunks, stopping early (and saying so in
@@ -104,10 +111,13 @@ void time_steps(PrismWorld& world, std::uint64_t steps, double max_seconds, Resu
   for (const auto& p : world.positions()) r.bed_height = std::max(r.bed_height, p.y());
   const rubble::EngineCounters c0 = world.counters();
   const std::uint64_t chunk = std::max<std::uint64_t>(1, steps / 20);
+  r.best_chunk_ns = std::numeric_limits<double>::infinity();
   const auto t0 = Clock::now();
   for (std::uint64_t done = 0; done < steps;) {
     const std::uint64_t k = std::min(chunk, steps - done);
+    const auto tc = Clock::now();
     world.run(k);
+    r.best_chunk_ns = std::min(r.best_chunk_ns, 1e9 * seconds_since(tc) / static_cast<double>(k * n));
     done += k;
     if (done < steps && seconds_since(t0) > max_seconds) {
       fmt::print(stderr, "[{}] stopped after {} of {} steps: over the {} s cap\n", r.name, done, steps,
@@ -126,17 +136,19 @@ void time_steps(PrismWorld& world, std::uint64_t steps, double max_seconds, Resu
   r.rebuilds = c1.neighbour_rebuilds - c0.neighbour_rebuilds;
   r.bytes_per_particle = static_cast<double>(world.memory_bytes()) / static_cast<double>(n);
   r.hash = world.state_hash();
+  r.max_depth = world.max_overlap_depth();
 }
 
 void print_case(const Result& r) {
   fmt::print(
       "bench case={} threads={} particles={} particle_steps_per_s={:.0f} ns_per_particle_step={:.1f} "
-      "steps={} seconds={:.3f} contacts_per_particle={:.3f} candidates_per_particle={:.3f} rebuilds={} "
-      "settle_steps={} settle_s={:.2f} ke_per_particle_j={:.3e} bed_top_m={:.4f} bytes_per_particle={:.0f} "
-      "hash={:016x}\n",
-      r.name, r.threads, r.particles, r.particle_steps_per_s, r.ns_per_particle_step, r.steps, r.seconds,
+      "best_chunk_ns_per_particle_step={:.1f} steps={} seconds={:.3f} contacts_per_particle={:.3f} candidates_per_particle={:.3f} rebuilds={} "
+      "settle_steps={} settle_s={:.2f} ke_per_particle_j={:.3e} bed_top_m={:.4f} max_depth_m={:.2e} bytes_per_particle={:.0f} "
+      "settled={} hash={:016x}\n",
+      r.name, r.threads, r.particles, r.particle_steps_per_s, r.ns_per_particle_step, r.best_chunk_ns, r.steps,
+      r.seconds,
       r.contacts_per_particle, r.candidates_per_particle, r.rebuilds, r.settle_steps, r.settle_seconds,
-      r.ke_per_particle, r.bed_height, r.bytes_per_particle, r.hash);
+      r.ke_per_particle, r.bed_height, r.max_depth, r.bytes_per_particle, r.settled ? 1 : 0, r.hash);
   std::fflush(stdout);
 }
 
@@ -157,6 +169,7 @@ struct Snapshot {
   std::vector<double> angular_velocity;
   std::uint64_t settle_steps = 0;
   double settle_seconds = 0.0;
+  bool settled = false;
 };
 
 const Snapshot& specimen(const Options& opt) {
@@ -174,15 +187,17 @@ const Snapshot& specimen(const Options& opt) {
   const int placed = rubble::place_random_blocks(world, rng, 260, kBlock, 0.0, snap.length, 0.0, 1.0);
   fmt::print(stderr, "[bed260] placed {} blocks at random in 0.6 x 1.0 m; settling on 1 thread...\n", placed);
   // A fall from up to 1 m under mild global damping until the bed has come to rest (kinetic
-  // energy per particle below 1e-5 J), then stronger damping until it is quiet (1e-9 J, about
-  // 0.3 mm/s). Deterministic: the step counts depend only on the state.
+  // energy per particle below 1e-5 J), then stronger damping until it is quiet (1e-7 J, about
+  // 3 mm/s; a few blocks balanced on one contact keep toppling slowly, so lower thresholds are
+  // not reached). Deterministic: the step counts depend only on the state.
   const auto t0 = Clock::now();
   world.set_global_damping(5.0);
   const rubble::SettleResult s1 = rubble::settle(world, scaled(200000, opt.steps_scale, 200), 1.0e-5, 1000);
   world.set_global_damping(20.0);
-  const rubble::SettleResult s2 = rubble::settle(world, scaled(60000, opt.steps_scale, 200), 1.0e-9, 1000);
+  const rubble::SettleResult s2 = rubble::settle(world, scaled(40000, opt.steps_scale, 200), 1.0e-7, 1000);
   snap.settle_steps = world.step_count();
   snap.settle_seconds = seconds_since(t0);
+  snap.settled = s1.settled && s2.settled;
   double top = 0.0;
   for (const auto& x : world.positions()) top = std::max(top, x.y());
   fmt::print(stderr, "[bed260] settled: {} + {} steps in {:.1f} s, KE/particle {:.3e} J ({}), top centre at {:.3f} m\n",
@@ -203,6 +218,7 @@ Result run_bed260(const std::string& name, int threads, const Options& opt) {
   r.threads = threads;
   r.settle_steps = snap.settle_steps;
   r.settle_seconds = snap.settle_seconds;
+  r.settled = snap.settled;
   rubble::EngineParams params;
   params.threads = threads;
   params.time_step = 5.0e-6;
@@ -214,7 +230,7 @@ Result run_bed260(const std::string& name, int threads, const Options& opt) {
   // again under damping before the undamped timed steps.
   world.set_global_damping(20.0);
   const auto t0 = Clock::now();
-  world.run(scaled(2000, opt.steps_scale, 100));
+  world.run(scaled(6000, opt.steps_scale, 100));
   world.set_global_damping(0.0);
   fmt::print(stderr, "[{}] loaded the settled bed on {} thread(s), {} warm-up steps in {:.2f} s\n", name,
              threads, world.step_count(), seconds_since(t0));
@@ -234,7 +250,7 @@ Result run_scale(const std::string& name, int target, const Options& opt) {
   rubble::EngineParams params;
   params.threads = opt.scale_threads;
   params.time_step = 5.0e-6;
-  auto world = std::make_unique<PrismWorld>(params);
+  auto world = std::make_unique<PrismWorld>(params);  // on the heap: 16000 blocks are big
 
   const double gap = 0.001;
   const double jitter = 3.0 * M_PI / 180.0;
@@ -260,20 +276,23 @@ Result run_scale(const std::string& name, int target, const Options& opt) {
   fmt::print(stderr, "[{}] brick bed {} columns x {} rows (+{} on top) = {} blocks, box {:.3f} x {:.3f} m\n",
              name, columns, rows, rest, placed, length, bed_height);
 
-  // Settling. The lattice has to collapse by its gaps (about 2 mm a row): the top of a tall bed
-  // falls tens of centimetres, which takes tens of thousands of steps under 1 g. To keep the
-  // 16000-block case affordable the collapse runs under 5 g with mild global damping until the
-  // kinetic energy per particle is below 2e-6 J (contacts saturated), then the bed relaxes under
-  // 1 g with stronger damping to 1e-9 J. The timed steps are undamped, under 1 g.
+  // Settling. The lattice has to collapse by its gaps (about 2.5 mm a row), so the top of a tall
+  // bed falls tens of centimetres: tens of thousands of steps under 1 g, far too many for the
+  // 16000-block case. So the collapse runs under 5 g with mild global damping until the kinetic
+  // energy per particle is below 1e-4 J, then the bed relaxes under 1 g with strong damping
+  // (100 1/s) until it is below 2e-6 J (or 8000 steps), by when the contact count per particle
+  // has come within about 3 % of that of a bed settled fully under 1 g. The timed steps are
+  // undamped, under 1 g. Deterministic: the step counts depend only on the state.
   const auto t0 = Clock::now();
   const rubble::Vec2 g = params.gravity;
   world->set_gravity(5.0 * g);
   world->set_global_damping(5.0);
-  const rubble::SettleResult s1 = rubble::settle(*world, scaled(60000, opt.steps_scale, 100), 2.0e-6, 1000);
+  const rubble::SettleResult s1 = rubble::settle(*world, scaled(60000, opt.steps_scale, 100), 1.0e-4, 1000);
   world->set_gravity(g);
-  world->set_global_damping(20.0);
-  const rubble::SettleResult s2 = rubble::settle(*world, scaled(20000, opt.steps_scale, 100), 1.0e-9, 1000);
+  world->set_global_damping(100.0);
+  const rubble::SettleResult s2 = rubble::settle(*world, scaled(8000, opt.steps_scale, 100), 2.0e-6, 1000);
   world->set_global_damping(0.0);
+  r.settled = s1.settled && s2.settled;
   r.settle_steps = world->step_count();
   r.settle_seconds = seconds_since(t0);
   fmt::print(stderr, "[{}] settled: {} steps (5 g) + {} steps (1 g) in {:.1f} s, KE/particle {:.3e} J ({})\n",
@@ -331,7 +350,7 @@ int main(int argc, char** argv) {
       print_case(r);
       results.push_back(r);
     }
-  } catch (const rubble::Error& e) {
+  } catch (const std::exception& e) {
     fmt::print(stderr, "rubble-bench: {}\n", e.what());
     return 1;
   }
@@ -344,9 +363,10 @@ int main(int argc, char** argv) {
   const Result* s250 = find("scale_250");
   const Result* s16k = find("scale_16000");
   if (s250 && s16k) {
-    fmt::print("bench case=scaling ratio_16000_over_250={:.3f} ns_250={:.1f} ns_16000={:.1f}\n",
+    fmt::print("bench case=scaling ratio_16000_over_250={:.3f} ns_250={:.1f} ns_16000={:.1f} "
+               "ratio_best_chunk={:.3f}\n",
                s16k->ns_per_particle_step / s250->ns_per_particle_step, s250->ns_per_particle_step,
-               s16k->ns_per_particle_step);
+               s16k->ns_per_particle_step, s16k->best_chunk_ns / s250->best_chunk_ns);
   }
   if (s16k && vmhwm_16000) {
     const bool alone = selected.size() == 1;
@@ -357,20 +377,24 @@ int main(int argc, char** argv) {
   }
 
   // Human-readable summary.
-  fmt::print("\n{:<12} {:>3} {:>6} {:>14} {:>10} {:>9} {:>8} {:>9} {:>9}\n", "case", "thr", "N", "p-steps/s",
-             "ns/p-step", "contacts", "rebuilds", "B/part", "wall s");
+  fmt::print("\n{:<12} {:>3} {:>6} {:>14} {:>10} {:>9} {:>9} {:>8} {:>9} {:>9}\n", "case", "thr", "N",
+             "p-steps/s", "ns/p-step", "best ns", "contacts", "rebuilds", "B/part", "wall s");
   for (const auto& r : results) {
-    fmt::print("{:<12} {:>3} {:>6} {:>14.0f} {:>10.1f} {:>9.2f} {:>8} {:>9.0f} {:>9.2f}\n", r.name, r.threads,
-               r.particles, r.particle_steps_per_s, r.ns_per_particle_step, r.contacts_per_particle,
-               r.rebuilds, r.bytes_per_particle, r.seconds);
+    fmt::print("{:<12} {:>3} {:>6} {:>14.0f} {:>10.1f} {:>9.1f} {:>9.2f} {:>8} {:>9.0f} {:>9.2f}\n", r.name,
+               r.threads, r.particles, r.particle_steps_per_s, r.ns_per_particle_step, r.best_chunk_ns,
+               r.contacts_per_particle, r.rebuilds, r.bytes_per_particle, r.seconds);
   }
+  if (opt.steps_scale < 1.0)
+    fmt::print("note: --steps-scale {} < 1: the beds are not settled, the numbers below are not representative\n",
+               opt.steps_scale);
   const Result* t1 = find("bed260_t1");
   const Result* t2 = find("bed260_t2");
   if (t1) fmt::print("target: bed260 on 1 thread >= 1.5e6 particle-steps/s: {:.3g} ({})\n",
                      t1->particle_steps_per_s, t1->particle_steps_per_s >= 1.5e6 ? "met" : "NOT met");
-  if (t1 && t2) fmt::print("bed260: 2-thread speed-up {:.2f}x, same state after the timed steps: {}\n",
-                           t2->particle_steps_per_s / t1->particle_steps_per_s,
-                           t1->hash == t2->hash ? "yes" : "NO");
+  if (t1 && t2)
+    fmt::print("bed260: 2-thread speed-up {:.2f}x, same state after the timed steps: {}\n",
+               t2->particle_steps_per_s / t1->particle_steps_per_s,
+               t1->steps != t2->steps ? "n/a (different step counts)" : (t1->hash == t2->hash ? "yes" : "NO"));
   if (s250 && s16k) {
     const double ratio = s16k->ns_per_particle_step / s250->ns_per_particle_step;
     fmt::print("target: ns/particle-step 16000 / 250 <= 1.5: {:.2f} ({})\n", ratio, ratio <= 1.5 ? "met" : "NOT met");

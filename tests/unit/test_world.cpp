@@ -25,6 +25,7 @@ ConvexPolygon box(double x0, double y0, double x1, double y1) {
 std::pair<std::uint64_t, std::uint64_t> settling_hash(int threads, std::uint64_t steps) {
   EngineParams p;
   p.threads = threads;
+  p.parallel_min_items = 1;  // every loop parallel when threads > 1, however small
   PrismWorld w(p);
   add_open_box(w, 0.5, 0.8);
   Rng rng(2024);
@@ -45,6 +46,7 @@ TEST(World, BitIdenticalForAnyThreadCountAndRepeatedRuns) {
   const std::uint64_t steps = 12000;  // 0.06 s: thousands of collisions, a pile forming
   const auto one = settling_hash(1, steps);
   EXPECT_EQ(settling_hash(2, steps), one);
+  EXPECT_EQ(settling_hash(3, steps), one);
   EXPECT_EQ(settling_hash(1, steps), one);
   // The hash is sensitive: one more step changes it.
   EXPECT_NE(one.first, one.second);

@@ -30,6 +30,10 @@ struct EngineParams {
   double neighbour_skin = 0.0;              // m
 
   int threads = 1;                          // worker threads of one step
+  // A loop over fewer items (particles or pairs) than this runs on one thread even when
+  // threads > 1: below it, starting the threads costs more than they save (measured here:
+  // a 260-block bed is faster on one thread). Results do not depend on it.
+  int parallel_min_items = 4096;
 
   ContactMaterial particle_material() const noexcept;
   ContactMaterial wall_material() const noexcept;

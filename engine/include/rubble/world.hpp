@@ -29,6 +29,7 @@
 #include <string>
 #include <vector>
 
+#include "rubble/breakage.hpp"
 #include "rubble/contact_law.hpp"
 #include "rubble/params.hpp"
 #include "rubble/prism.hpp"
@@ -90,6 +91,38 @@ struct ContactPair {
   std::uint64_t key() const noexcept { return (std::uint64_t{i} << 32) | j; }
 };
 
+// One particle failure (SPEC.md section 4): the parent, its two fragments, the plane and the
+// stresses on it, and the contact that defined it.
+template <class Mode>
+struct BreakageEvent {
+  using Vec = typename Mode::Vec;
+  double time = 0.0;                  // s
+  double shear_displacement = 0.0;    // m, as set by the scene (set_shear_displacement)
+  std::uint64_t parent_id = 0;
+  int parent_generation = 0;
+  std::uint64_t fragment_ids[2] = {0, 0};  // [0] keeps the parent's index, [1] is appended
+  Vec plane_point = Mode::zero();     // O_i, m
+  Vec plane_end = Mode::zero();       // K_j, m
+  Vec plane_normal = Mode::zero();    // unit normal of the trace, into fragment [0]
+  double shear_stress = 0.0;          // tau, Pa
+  double normal_stress = 0.0;         // sigma, Pa, compression positive
+  double failure = 0.0;               // F = |tau| - (c + mu sigma), Pa
+  std::int64_t contact_particle = -1; // id of the particle at the other side of the contact at O_i
+  int contact_boundary = -1;          // or the boundary index, when the contact is with a boundary
+};
+
+struct BreakageCounters {
+  std::uint64_t passes = 0;             // steps on which the check ran
+  std::uint64_t particle_checks = 0;    // particles searched for a failure plane
+  std::uint64_t candidates = 0;         // candidate planes whose stresses were computed
+  std::uint64_t skipped_few_contacts = 0;   // particles with fewer than two contacts
+  std::uint64_t skipped_generation = 0;     // particles at the generation limit
+  std::uint64_t splits = 0;
+  std::uint64_t refused_planes = 0;     // failing planes refused (sliver, degenerate, time step)
+  std::uint64_t refused_time_step = 0;  // of those, for the time-step limit of a fragment
+  std::uint64_t refused_failures = 0;   // particles that failed but had no admissible plane
+};
+
 // Work counters: what the engine did, so that tests can check it did no unneeded work.
 struct EngineCounters {
   std::uint64_t steps = 0;
@@ -125,6 +158,23 @@ class World {
   void set_lid_follow(std::uint32_t b, int followed);
   void set_global_damping(double rate);             // 1/s
   void set_gravity(const Vec& g);
+
+  // Breakage (SPEC.md section 4). Off (c = infinity) unless set: a World models only what its
+  // scene asks for. Validated.
+  void set_breakage(const BreakageParams& breakage);
+  const BreakageParams& breakage() const noexcept { return breakage_; }
+  // Recorded into breakage events; the shear-box scene sets it as it shears.
+  void set_shear_displacement(double delta) noexcept { shear_displacement_ = delta; }
+  // Splits particle i along the line through a and b (world frame, m) into two convex
+  // fragments; [0] keeps index i, [1] is appended. Mass is conserved exactly, each fragment
+  // moves with the parent's velocity field, contacts go to the fragment holding their point.
+  // Returns false (nothing changed) when the cut would make a degenerate fragment.
+  bool split_particle(std::uint32_t i, const Vec& a, const Vec& b);
+  const std::vector<BreakageEvent<Mode>>& breakage_events() const noexcept { return events_; }
+  const BreakageCounters& breakage_counters() const noexcept { return breakage_counters_; }
+  // Critical time step of a fragment of this shape and thickness (the formula of
+  // critical_time_step()).
+  double critical_time_step_of(const Shape& shape, double thickness) const;
 
   // --- stepping -------------------------------------------------------------------------------
   // Checks the time step against the critical one and computes the initial forces; called by
@@ -179,6 +229,10 @@ class World {
 
  private:
   void check_time_step() const;
+  void breakage_pass();
+  bool apply_split(std::uint32_t i, const Shape& keep, const Shape& append, const Vec& a, const Vec& b);
+  void set_particle_shape(std::uint32_t i, const Shape& world_shape, const Vec& velocity,
+                          AngularVelocity angular_velocity, double mass, int generation);
   void place_all();
   bool needs_rebuild() const;
   void rebuild_neighbours();
@@ -229,6 +283,13 @@ class World {
 
   double max_depth_ = 0.0;
   int active_contacts_ = 0;
+
+  BreakageParams breakage_;
+  BreakageCounters breakage_counters_;
+  std::vector<BreakageEvent<Mode>> events_;
+  double shear_displacement_ = 0.0;
+  // Per-particle incidence of active contacts (pair indices, in pair order), for the check.
+  std::vector<std::uint32_t> incidence_start_, incidence_;
 };
 
 using PrismWorld = World<PrismMode>;

@@ -1,0 +1,167 @@
+#pragma once
+// The breakage model of SPEC.md section 4, prism (2.5D) mode: pure functions only.
+//
+// In prism mode the base plane is the box plane (e_b = z), so the projected boundary Omega is the
+// particle's polygon itself (world frame) and the projected contact forces are the in-plane
+// forces. Failure planes are perpendicular to the box plane; each is represented by its trace,
+// a line in the x-y plane.
+//
+//   boundary mesh   K_j: Omega's vertices, plus points that split every edge into
+//                   ceil(length / spacing) equal parts (spacing = mesh_spacing * w, w the longest
+//                   edge of Omega: "the particle's largest side").
+//   candidate       the line through a load point O_i and a mesh point K_j. Skipped when
+//                   |O_i K_j| < min_line_fraction * w, or when O_i and K_j are on the same edge
+//                   (O_i within boundary_band_fraction * w of the edge's line): such a line lies
+//                   along Omega's boundary.
+//   two parts       the line (extended across Omega: the cut is the full chord) divides Omega into
+//                   the part LEFT of O_i -> K_j (side = +1) and the part RIGHT of it (side = -1).
+//   fragment force  for each part, the sum of the loads whose points lie in that part, taken
+//                   as a closed half-plane: the load at O_i belongs to both parts, and so does
+//                   any other load exactly on the line (e.g. one at K_j), just as split_polygon
+//                   gives a vertex on the line to both parts. (Dropping on-line loads from both
+//                   parts instead would unbalance both by that load: a spurious failure whenever
+//                   a mesh point hits a load.) Classification is exact (CGAL orientation
+//                   predicate), so it does not depend on the compiler or the machine.
+//   stresses        e_s = (K_j - O_i) / |K_j - O_i|, e_n the unit normal of the line pointing INTO
+//                   the part, A* = |O_i K_j| * t (t the prism thickness);
+//                       tau   =  (sum f) . e_s / A*      (signed, Pa)
+//                       sigma = -(sum f) . e_n / A*      (Pa, COMPRESSION POSITIVE: forces that
+//                                                         push into the part across the line)
+//                       F     = |tau| - (c + mu sigma)   (Pa; admissible while F < 0)
+//                   A line's F is the larger of its two parts' F; `side` says which part.
+//   failure         the largest F >= 0 over all candidates whose split is admissible: both
+//                   fragments valid (polygon.hpp validation_error), each above
+//                   min_fragment_area_fraction of the parent's area, and accepted by the caller's
+//                   predicate (e.g. the World's time-step limit). Failing candidates are tried in
+//                   decreasing F (ties: lower load index, then lower mesh index) until one is
+//                   admissible, at most max_admissibility_tries of them; the refused ones are
+//                   counted.
+//
+// Cost. For n loads and M mesh points the search is O(n * M * n) sign tests (a floating-point
+// filter, the exact predicate only when a sign is uncertain); the mesh is walked on the fly; no
+// heap allocation unless there are more than 33 loads or a line fails; no polygon is built
+// unless F >= 0. A force bound skips what cannot fail: a part's force is both f_O + (the loads in
+// it) and R - (the loads only in the other part), R the resultant, so its magnitude is at most
+// (S + |R|) / 2 with S = sum |f_i|; since |f_s| + mu f_n <= sqrt(1 + mu^2) |f|, a line longer than
+//     L_crit = sqrt(1 + mu^2) (S + |R|) / (2 c t)
+// has F < 0. Only the mesh points within L_crit of O_i are visited (a range per edge); if L_crit
+// is below the shortest admissible line nothing is evaluated at all.
+//
+// Splitting. split_polygon cuts a convex polygon by an infinite line. Vertices are classified
+// with CGAL's exact orientation predicate (Epick); vertices exactly on the line belong to both
+// parts; each crossing point is computed once and shared by both parts (so the siblings share
+// their cut edge bit for bit and tile the parent: areas sum to the parent's up to round-off); a
+// crossing within 1e-9 perimeters of a vertex snaps to that vertex (a slightly rotated cut
+// rather than a near-duplicate vertex). The area defect of the split is only the rounding of
+// the two crossing points to doubles (~ ulp(coordinates) x edge length). Either part invalid, above kMaxPolygonVertices, or not
+// above min_area: no split (nullopt), never a degenerate fragment.
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <optional>
+#include <span>
+#include <utility>
+#include <vector>
+
+#include "rubble/polygon.hpp"
+
+namespace rubble {
+
+struct BreakageParams {
+  // Mohr-Coulomb strength of the particle material (SPEC.md section 4.6 and 7).
+  double internal_cohesion = 250.0e3;        // c, Pa; +infinity disables breakage entirely
+  double internal_friction = 0.75;           // mu, 1
+  // Candidate planes (section 4.3). Fractions of w, the particle's longest edge.
+  double mesh_spacing = 1.0 / 20.0;          // boundary mesh spacing / w, 1. Default from the
+                                             // convergence study in test_breakage.cpp
+                                             // (MeshConvergence): P* within 1 % of w/320.
+  double min_line_fraction = 0.05;           // lines shorter than this * w are skipped, 1
+  double boundary_band_fraction = 1.0e-3;    // a load point within this * w of an edge's line
+                                             // is on that edge (contact points are overlap
+                                             // centroids, just inside the boundary), 1
+  // A fragment below this fraction of the parent's area is a sliver: the plane that would
+  // produce it is not admissible. 2 % of a 60 x 40 mm block is 48 mm^2 (e.g. 60 x 0.8 mm):
+  // far below the eighth of a block that the generation limit allows, far above round-off.
+  double min_fragment_area_fraction = 0.02;  // 1
+  int generation_limit = 3;                  // a particle breaks while generation < limit
+  int check_interval = 1;                    // steps between checks
+  // Failing planes tried, in decreasing F, for one whose fragments are admissible; past this
+  // many the particle stays whole until its next check (bounds the cost of a particle that is
+  // overloaded but can only break into slivers or pieces too small for the time step).
+  int max_admissibility_tries = 64;          // planes
+
+  bool enabled() const noexcept { return std::isfinite(internal_cohesion); }
+};
+
+// Throws Error(invalid_input) naming the first bad field, its value, unit and allowed range.
+void validate(const BreakageParams& p);
+
+// A contact force acting ON the particle (N), its point of application (m, world frame, already
+// projected on the base plane) and the id of the contact it comes from (carried through).
+struct Load {
+  Vec2 point{0.0, 0.0};
+  Vec2 force{0.0, 0.0};
+  int contact = -1;
+};
+
+// One candidate failure plane: the trace O_i -> K_j and the stresses on its critical part.
+struct CandidatePlane {
+  Vec2 origin{0.0, 0.0};  // O_i, m: the load point that defines the plane
+  Vec2 end{0.0, 0.0};     // K_j, m: a boundary mesh point
+  int contact = -1;       // contact id of the load at O_i
+  int load = -1;          // index of that load in the span passed to the search
+  int mesh_point = -1;    // index j of K_j in boundary_mesh(omega, mesh_spacing * w)
+  int side = 0;           // the part ("the fragment") that gave F: +1 left of O->K, -1 right
+  double shear_stress = 0.0;   // tau, Pa, signed along e_s
+  double normal_stress = 0.0;  // sigma, Pa, compression positive
+  double failure = -std::numeric_limits<double>::infinity();  // F = |tau| - (c + mu sigma), Pa
+
+  // e_s, the unit vector along the plane's trace.
+  Vec2 direction() const { return (end - origin).normalized(); }
+  // e_n, the unit normal of the trace pointing into the fragment named by `side`.
+  Vec2 fragment_normal() const { return static_cast<double>(side) * perp(direction()); }
+};
+
+// Omega's vertices, in order, each followed by the interior points of the edge that starts at
+// it: edge k is split into ceil(|edge| / spacing) equal parts (a ratio within 1e-9 of an integer
+// counts as that integer). `spacing` in m, > 0. Throws Error(invalid_input) if the mesh would
+// exceed a million points.
+std::vector<Vec2> boundary_mesh(const ConvexPolygon& omega, double spacing);
+
+// Stresses of one candidate (load `origin_load` as O_i, `end` as K_j) on the part `side`
+// (+1 left, -1 right), by the rules above; no skipping, no admissibility. For tests and
+// diagnostics: the search uses the same arithmetic.
+CandidatePlane evaluate_candidate(std::span<const Load> loads, int origin_load, const Vec2& end,
+                                  int side, double thickness, const BreakageParams& p);
+
+// Admissibility predicate of the caller: (left fragment, right fragment) -> accepted.
+using FragmentPredicate = std::function<bool(const ConvexPolygon&, const ConvexPolygon&)>;
+
+struct FailureSearch {
+  std::optional<CandidatePlane> best;  // the admissible failing plane of largest F, or none
+  // The split of best's line: (part left of origin -> end, part right of it).
+  std::optional<std::pair<ConvexPolygon, ConvexPolygon>> fragments;
+  // Largest F over the evaluated candidates, admissible or not (-inf if none was evaluated).
+  // A candidate skipped by the force bound has F < 0, so max_failure >= 0 iff some line fails.
+  double max_failure = -std::numeric_limits<double>::infinity();
+  long evaluated = 0;  // candidate lines whose stresses were computed
+  long skipped = 0;    // lines skipped as too short, along the boundary, or by the force bound
+  long rejected = 0;   // failing lines refused (degenerate split, sliver, caller's predicate)
+};
+
+// The failure check of one particle (SPEC.md section 4.3-4.7). `omega` valid, counter-clockwise;
+// `thickness` t in m. Does no work (evaluated == 0) when breakage is disabled or there are fewer
+// than two loads. Throws Error(numerical_blowup) if a load is not finite.
+FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
+                                 std::span<const Load> loads, const BreakageParams& p,
+                                 const FragmentPredicate& admissible = {});
+
+// Splits a convex counter-clockwise polygon along the infinite line through a and b into
+// (the part left of a -> b, the part right of it); see "Splitting" above. nullopt when a == b,
+// when the line misses the interior, or when either part would be degenerate (fewer than 3 or
+// more than kMaxPolygonVertices vertices, validation_error, area <= min_area in m^2).
+std::optional<std::pair<ConvexPolygon, ConvexPolygon>> split_polygon(const ConvexPolygon& p,
+                                                                     const Vec2& a, const Vec2& b,
+                                                                     double min_area);
+
+}  // namespace rubble

@@ -1,0 +1,471 @@
+#include "rubble/breakage.hpp"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdint>
+
+#include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
+#include <fmt/format.h>
+
+#include "rubble/error.hpp"
+#include "rubble/params.hpp"
+
+namespace rubble {
+namespace {
+
+using Kernel = CGAL::Exact_predicates_inexact_constructions_kernel;
+using CgalPoint = Kernel::Point_2;
+
+static_assert(kMaxPolygonVertices <= 32, "edge masks are 32-bit");
+using EdgeMask = std::uint32_t;
+
+constexpr long kMaxMeshPoints = 1'000'000;
+
+// Exact sign of cross(b - a, c - a): +1 if c is left of a -> b, -1 right, 0 on the line.
+int orientation_exact(const Vec2& a, const Vec2& b, const Vec2& c) {
+  return static_cast<int>(
+      CGAL::orientation(CgalPoint(a.x(), a.y()), CgalPoint(b.x(), b.y()), CgalPoint(c.x(), c.y())));
+}
+
+// The same sign from the differences (dx, dy) = b - a and (qx, qy) = c - a (as computed in
+// double from the same a, b, c), with a floating-point filter: the computed cross product
+// differs from the exact one by at most ~4 roundings of |dx qy| + |dy qx| (each difference, each
+// product and the subtraction round once), so a result above 1e-15 (|dx qy| + |dy qx|) has the
+// exact sign. Otherwise (nearly collinear, or magnitudes near underflow) ask the exact predicate.
+inline int orientation_filtered(double dx, double dy, double qx, double qy, const Vec2& a,
+                                const Vec2& b, const Vec2& c) {
+  const double p1 = dx * qy, p2 = dy * qx;
+  const double det = p1 - p2, mag = std::abs(p1) + std::abs(p2);
+  if (std::abs(det) > 1e-15 * mag && mag > 1e-250) return det > 0.0 ? 1 : -1;
+  return orientation_exact(a, b, c);
+}
+
+// Interior mesh point m of the edge from v along e split into parts of `step` = 1 / parts: the
+// one formula of boundary_mesh and of the search.
+inline Vec2 mesh_point(const Vec2& v, const Vec2& e, long m, double step) {
+  return v + e * (static_cast<double>(m) * step);
+}
+
+// Number of equal parts of an edge of length `len` at spacing `h` (ceil, a ratio within 1e-9
+// of an integer counts as that integer).
+long edge_parts(double len, double h) {
+  const double r = len / h;
+  const double k = std::ceil(r - 1e-9 * std::max(1.0, r));
+  return std::max(1L, static_cast<long>(k));
+}
+
+void build_mesh(const ConvexPolygon& omega, double spacing, std::vector<Vec2>& pts) {
+  if (!(spacing > 0.0) || !std::isfinite(spacing)) {
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("boundary mesh spacing = {} m must be positive and finite", spacing));
+  }
+  const int n = omega.size();
+  long total = 0;
+  for (int k = 0; k < n; ++k) total += edge_parts((omega[(k + 1) % n] - omega[k]).norm(), spacing);
+  if (total > kMaxMeshPoints) {
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("boundary mesh spacing = {} m gives {} mesh points (at most {})",
+                            spacing, total, kMaxMeshPoints));
+  }
+  pts.clear();
+  for (int k = 0; k < n; ++k) {
+    const Vec2& v = omega[k];
+    const Vec2 e = omega[(k + 1) % n] - v;
+    const long parts = edge_parts(e.norm(), spacing);
+    const double step = 1.0 / static_cast<double>(parts);
+    pts.push_back(v);
+    for (long m = 1; m < parts; ++m) pts.push_back(mesh_point(v, e, m, step));
+  }
+}
+
+// Edges whose supporting line passes within `band` of x.
+EdgeMask edges_near(const ConvexPolygon& omega, const Vec2& x, double band) {
+  EdgeMask mask = 0;
+  const int n = omega.size();
+  for (int k = 0; k < n; ++k) {
+    const Vec2 e = omega[(k + 1) % n] - omega[k];
+    const double h = cross(e, x - omega[k]);  // distance * |e|
+    if (h * h <= band * band * e.squaredNorm()) mask |= EdgeMask{1} << k;
+  }
+  return mask;
+}
+
+// F of one part from its force sum `f`, the unnormalised direction d = K - O, the normal into
+// the part `nrm` (|nrm| = |d|) and inv = 1 / (|d|^2 t):  tau = f.d inv, sigma = -f.nrm inv.
+struct PartResult {
+  double tau, sigma, failure;
+};
+inline PartResult part_failure(const Vec2& f, const Vec2& d, const Vec2& nrm, double inv,
+                               double c, double mu) {
+  const double tau = f.dot(d) * inv;
+  const double sigma = -f.dot(nrm) * inv;
+  return {tau, sigma, std::abs(tau) - (c + mu * sigma)};
+}
+
+// A failing line waiting for its admissibility check.
+struct Failing {
+  double failure;
+  int load, mesh;
+  int side;
+  double tau, sigma;
+  Vec2 end;
+};
+
+// One edge of Omega as the search walks its mesh points on the fly (the same points, in the same
+// order and bit for bit, as boundary_mesh).
+struct MeshEdge {
+  Vec2 start{0.0, 0.0};  // vertex k: mesh point `base`
+  Vec2 along{0.0, 0.0};  // vertex k+1 - vertex k
+  long parts = 1;        // equal parts; interior points base + 1 .. base + parts - 1
+  double step = 1.0;     // 1 / parts
+  long base = 0;         // mesh index of the start vertex
+};
+
+// The loads other than the current origin, relative to it, structure-of-arrays on the stack.
+constexpr std::size_t kStackLoads = 32;
+
+}  // namespace
+
+void validate(const BreakageParams& p) {
+  constexpr double inf = std::numeric_limits<double>::infinity();
+  require_range("internal_cohesion", p.internal_cohesion, "Pa", 0.0, inf);
+  require_range("internal_friction", p.internal_friction, "1", 0.0, 10.0);
+  require_range("mesh_spacing", p.mesh_spacing, "1 (fraction of the largest side)", 1.0e-4, 1.0);
+  require_range("min_line_fraction", p.min_line_fraction, "1 (fraction of the largest side)", 0.0,
+                0.5);
+  require_range("boundary_band_fraction", p.boundary_band_fraction,
+                "1 (fraction of the largest side)", 0.0, 0.05);
+  require_range("min_fragment_area_fraction", p.min_fragment_area_fraction,
+                "1 (fraction of the parent's area)", 0.0, 0.49);
+  require_range("generation_limit", p.generation_limit, "generations", 0, 64);
+  require_range("check_interval", p.check_interval, "steps", 1, 1.0e9);
+  require_range("max_admissibility_tries", p.max_admissibility_tries, "planes", 1, 1.0e6);
+}
+
+std::vector<Vec2> boundary_mesh(const ConvexPolygon& omega, double spacing) {
+  std::vector<Vec2> pts;
+  build_mesh(omega, spacing, pts);
+  return pts;
+}
+
+CandidatePlane evaluate_candidate(std::span<const Load> loads, int origin_load, const Vec2& end,
+                                  int side, double thickness, const BreakageParams& p) {
+  if (origin_load < 0 || static_cast<std::size_t>(origin_load) >= loads.size()) {
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("origin load index {} is outside [0, {})", origin_load, loads.size()));
+  }
+  if (side != 1 && side != -1) {
+    throw Error(ErrorCode::invalid_input, fmt::format("side = {} must be +1 or -1", side));
+  }
+  require_positive("thickness", thickness, "m");
+  const Load& o = loads[static_cast<std::size_t>(origin_load)];
+  const Vec2 d = end - o.point;
+  Vec2 f = o.force;
+  for (std::size_t k = 0; k < loads.size(); ++k) {
+    if (static_cast<int>(k) == origin_load) continue;
+    const Vec2 q = loads[k].point - o.point;
+    const int s = orientation_filtered(d.x(), d.y(), q.x(), q.y(), o.point, end, loads[k].point);
+    if (s == side || s == 0) f += loads[k].force;
+  }
+  const Vec2 nrm = static_cast<double>(side) * perp(d);
+  const double inv = 1.0 / (d.squaredNorm() * thickness);
+  const PartResult r = part_failure(f, d, nrm, inv, p.internal_cohesion, p.internal_friction);
+  CandidatePlane c;
+  c.origin = o.point;
+  c.end = end;
+  c.contact = o.contact;
+  c.load = origin_load;
+  c.side = side;
+  c.shear_stress = r.tau;
+  c.normal_stress = r.sigma;
+  c.failure = r.failure;
+  return c;
+}
+
+FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
+                                 std::span<const Load> loads, const BreakageParams& p,
+                                 const FragmentPredicate& admissible) {
+  FailureSearch out;
+  if (!p.enabled() || loads.size() < 2) return out;
+  if (!(thickness > 0.0) || !std::isfinite(thickness)) require_positive("thickness", thickness, "m");
+
+  const double c = p.internal_cohesion, mu = p.internal_friction;
+  double total = 0.0;     // S = sum |f_i|, N
+  Vec2 resultant(0.0, 0.0);  // R = sum f_i, N
+  for (const Load& l : loads) {
+    if (!l.point.allFinite() || !l.force.allFinite()) {
+      throw Error(ErrorCode::numerical_blowup,
+                  fmt::format("breakage check: load of contact {} is not finite (point ({}, {}) m, "
+                              "force ({}, {}) N)",
+                              l.contact, l.point.x(), l.point.y(), l.force.x(), l.force.y()));
+    }
+    total += l.force.norm();
+    resultant += l.force;
+  }
+  const double w = longest_edge(omega);
+  const double min_line = p.min_line_fraction * w;
+  const double min_line2 = min_line * min_line;
+  // The force bound. A part's force is f_O + (loads in it) = R - (loads only in the other part),
+  // so |f_part| <= min(|f_O| + S_part, |R| + S_other) <= (S + |R|) / 2, and
+  // |f_s| + mu f_n <= sqrt(1 + mu^2) |f_part|: a line longer than L_crit has F < 0.
+  const double bound = 0.5 * (total + resultant.norm());
+  const double l_crit = c > 0.0 ? (1.0 + 1e-12) * std::sqrt(1.0 + mu * mu) * bound / (c * thickness)
+                                : std::numeric_limits<double>::infinity();
+  if (!(l_crit >= min_line) || total == 0.0) return out;  // nothing can fail: no work
+  const double l_crit2 = l_crit * l_crit;
+
+  // The boundary mesh, walked edge by edge (no storage).
+  const int ne = omega.size();
+  std::array<MeshEdge, kMaxPolygonVertices> edges{};
+  const double spacing = p.mesh_spacing * w;
+  if (!(spacing > 0.0)) {
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("boundary mesh spacing = {} m must be positive", spacing));
+  }
+  long mesh_points = 0;
+  for (int k = 0; k < ne; ++k) {
+    MeshEdge& e = edges[static_cast<std::size_t>(k)];
+    e.start = omega[k];
+    e.along = omega[(k + 1) % ne] - omega[k];
+    e.parts = edge_parts(e.along.norm(), spacing);
+    e.step = 1.0 / static_cast<double>(e.parts);
+    e.base = mesh_points;
+    mesh_points += e.parts;
+  }
+  if (mesh_points > kMaxMeshPoints) {
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("mesh_spacing = {} gives {} mesh points (at most {})", p.mesh_spacing,
+                            mesh_points, kMaxMeshPoints));
+  }
+
+  const std::size_t n = loads.size();
+  const double band = p.boundary_band_fraction * w;
+  std::array<double, kStackLoads> qx_s{}, qy_s{}, fx_s{}, fy_s{};
+  std::array<const Vec2*, kStackLoads> pt_s{};
+  std::vector<double> qx_h, qy_h, fx_h, fy_h;
+  std::vector<const Vec2*> pt_h;
+  double *qx = qx_s.data(), *qy = qy_s.data(), *fx = fx_s.data(), *fy = fy_s.data();
+  const Vec2** pt = pt_s.data();
+  if (n - 1 > kStackLoads) {  // many contacts: heap buffers, once per call
+    qx_h.resize(n);
+    qy_h.resize(n);
+    fx_h.resize(n);
+    fy_h.resize(n);
+    pt_h.resize(n);
+    qx = qx_h.data(), qy = qy_h.data(), fx = fx_h.data(), fy = fy_h.data(), pt = pt_h.data();
+  }
+
+  std::vector<Failing> failing;  // allocates only when something fails
+  // The candidate of largest G / |d|^2 (for max_failure), and the G / |d|^2 above which F may
+  // reach 0 (a hair below c t: the decision itself is made on F).
+  double top_g = -std::numeric_limits<double>::infinity(), top_len2 = 1.0;
+  Vec2 top_f(0.0, 0.0), top_d(0.0, 0.0);
+  int top_side = 0;
+  const double fail_g = c * thickness * (1.0 - 1e-9);
+  for (std::size_t i = 0; i < n; ++i) {
+    const Vec2 o = loads[i].point;
+    const double fox = loads[i].force.x(), foy = loads[i].force.y();
+    std::size_t others = 0;
+    for (std::size_t k = 0; k < n; ++k) {
+      if (k == i) continue;
+      const Vec2 q = loads[k].point - o;
+      qx[others] = q.x();
+      qy[others] = q.y();
+      fx[others] = loads[k].force.x();
+      fy[others] = loads[k].force.y();
+      pt[others] = &loads[k].point;
+      ++others;
+    }
+    const EdgeMask on_edges = edges_near(omega, o, band);
+    for (int k = 0; k < ne; ++k) {
+      if ((on_edges >> k) & 1U) continue;  // every point of edge k lies along O's edge
+      const bool on_prev = (on_edges >> ((k + ne - 1) % ne)) & 1U;  // its start vertex does too
+      const MeshEdge& e = edges[static_cast<std::size_t>(k)];
+      // Mesh points of this edge within L_crit of O: s in [s_lo, s_hi] along the edge, in units
+      // of the spacing (widened: the exact length test below decides).
+      long m_lo = 0, m_hi = e.parts - 1;
+      if (std::isfinite(l_crit2)) {
+        const Vec2 w0 = e.start - o;
+        const double a2 = e.along.squaredNorm(), b1 = e.along.dot(w0);
+        const double disc = b1 * b1 - a2 * (w0.squaredNorm() - l_crit2);
+        if (!(disc >= 0.0) || !(a2 > 0.0)) continue;
+        const double sq = std::sqrt(disc);
+        const double parts = static_cast<double>(e.parts);
+        const double s_lo = (-b1 - sq) / a2 * parts, s_hi = (-b1 + sq) / a2 * parts;
+        if (s_hi < -1.0 || s_lo > parts + 1.0) continue;
+        // (Truncation is within one of floor / ceil: widen by two.)
+        m_lo = std::max(m_lo, static_cast<long>(std::max(s_lo, -4.0)) - 2);
+        m_hi = std::min(m_hi, static_cast<long>(std::min(s_hi, parts + 4.0)) + 2);
+      }
+      for (long m = m_lo; m <= m_hi; ++m) {
+        if (m == 0 && on_prev) continue;
+        const Vec2 kj = m == 0 ? e.start : mesh_point(e.start, e.along, m, e.step);
+        const double dx = kj.x() - o.x(), dy = kj.y() - o.y();
+        const double len2 = dx * dx + dy * dy;
+        if (len2 < min_line2 || len2 > l_crit2) continue;
+        // Partition: closed parts, a load on the line belongs to both (like O_i itself).
+        // Branch-free over the loads with the floating-point filter of orientation_filtered;
+        // if any sign is uncertain, the whole partition is redone with the exact predicate.
+        double lx = fox, ly = foy, rx = fox, ry = foy;
+        bool uncertain = false;
+        for (std::size_t q = 0; q < others; ++q) {
+          const double p1 = dx * qy[q], p2 = dy * qx[q];
+          const double det = p1 - p2, mag = std::abs(p1) + std::abs(p2);
+          uncertain |= !(std::abs(det) > 1e-15 * mag && mag > 1e-250);
+          const double in_left = det >= 0.0 ? 1.0 : 0.0, in_right = det <= 0.0 ? 1.0 : 0.0;
+          lx += in_left * fx[q];
+          ly += in_left * fy[q];
+          rx += in_right * fx[q];
+          ry += in_right * fy[q];
+        }
+        if (uncertain) {
+          lx = rx = fox;
+          ly = ry = foy;
+          for (std::size_t q = 0; q < others; ++q) {
+            const int side = orientation_filtered(dx, dy, qx[q], qy[q], o, kj, *pt[q]);
+            if (side >= 0) lx += fx[q], ly += fy[q];
+            if (side <= 0) rx += fx[q], ry += fy[q];
+          }
+        }
+        // G = (|tau| - mu sigma) |d|^2 t = |f.d| + mu f.nrm, nrm = +-perp(d) = +-(-dy, dx): no
+        // division. F = G / (|d|^2 t) - c is increasing in G / |d|^2.
+        const double gl = std::abs(lx * dx + ly * dy) + mu * (ly * dx - lx * dy);
+        const double gr = std::abs(rx * dx + ry * dy) - mu * (ry * dx - rx * dy);
+        ++out.evaluated;
+        const bool left_wins = gl >= gr;
+        const double g = left_wins ? gl : gr;
+        if (g * top_len2 > top_g * len2) {  // the largest G / |d|^2 so far
+          top_g = g;
+          top_len2 = len2;
+          top_f = left_wins ? Vec2(lx, ly) : Vec2(rx, ry);
+          top_d = Vec2(dx, dy);
+          top_side = left_wins ? 1 : -1;
+        }
+        if (g >= fail_g * len2) {  // may fail: F exactly, as evaluate_candidate does
+          const Vec2 d(dx, dy);
+          const double inv = 1.0 / (len2 * thickness);
+          const int side = left_wins ? 1 : -1;
+          const PartResult r = part_failure(left_wins ? Vec2(lx, ly) : Vec2(rx, ry), d,
+                                            static_cast<double>(side) * perp(d), inv, c, mu);
+          if (r.failure >= 0.0) {
+            failing.push_back(
+                {r.failure, static_cast<int>(i), static_cast<int>(e.base + m), side, r.tau, r.sigma, kj});
+            out.max_failure = std::max(out.max_failure, r.failure);
+          }
+        }
+      }
+    }
+  }
+  if (top_side != 0) {
+    const double inv = 1.0 / (top_d.squaredNorm() * thickness);
+    const PartResult r = part_failure(top_f, top_d, static_cast<double>(top_side) * perp(top_d),
+                                      inv, c, mu);
+    out.max_failure = std::max(out.max_failure, r.failure);
+  }
+  out.skipped = static_cast<long>(n) * mesh_points - out.evaluated;
+  if (failing.empty()) return out;
+
+  // Decreasing F; ties by load, then mesh index (the loop order), so the result is reproducible.
+  std::sort(failing.begin(), failing.end(), [](const Failing& a, const Failing& b) {
+    if (a.failure != b.failure) return a.failure > b.failure;
+    if (a.load != b.load) return a.load < b.load;
+    return a.mesh < b.mesh;
+  });
+  const double min_area = p.min_fragment_area_fraction * area(omega);
+  int tries = 0;
+  for (const Failing& cand : failing) {
+    if (tries++ >= p.max_admissibility_tries) break;  // give up for now: checked again next time
+    const Load& o = loads[static_cast<std::size_t>(cand.load)];
+    auto parts = split_polygon(omega, o.point, cand.end, min_area);
+    if (!parts || (admissible && !admissible(parts->first, parts->second))) {
+      ++out.rejected;
+      continue;
+    }
+    CandidatePlane best;
+    best.origin = o.point;
+    best.end = cand.end;
+    best.contact = o.contact;
+    best.load = cand.load;
+    best.mesh_point = cand.mesh;
+    best.side = cand.side;
+    best.shear_stress = cand.tau;
+    best.normal_stress = cand.sigma;
+    best.failure = cand.failure;
+    out.best = best;
+    out.fragments = std::move(parts);
+    break;
+  }
+  return out;
+}
+
+std::optional<std::pair<ConvexPolygon, ConvexPolygon>> split_polygon(const ConvexPolygon& p,
+                                                                     const Vec2& a, const Vec2& b,
+                                                                     double min_area) {
+  const int n = p.size();
+  if (n < 3 || n > kMaxPolygonVertices || a == b) return std::nullopt;
+  if (!a.allFinite() || !b.allFinite()) return std::nullopt;
+
+  std::array<int, kMaxPolygonVertices> side{};
+  std::array<double, kMaxPolygonVertices> dist{};  // cross(b - a, v - a): for crossing points
+  const Vec2 ab = b - a;
+  int left_count = 0, right_count = 0;
+  for (int k = 0; k < n; ++k) {
+    const auto ku = static_cast<std::size_t>(k);
+    side[ku] = orientation_exact(a, b, p[k]);
+    dist[ku] = cross(ab, p[k] - a);
+    left_count += side[ku] > 0;
+    right_count += side[ku] < 0;
+  }
+  if (left_count == 0 || right_count == 0) return std::nullopt;  // the line misses the interior
+
+  // Crossings closer than this to a vertex snap to it (m).
+  const double tol = 1e-9 * perimeter(p);
+  constexpr int kCap = 2 * kMaxPolygonVertices + 2;
+  std::array<Vec2, kCap> left{}, right{};
+  int nl = 0, nr = 0;
+  // A snapped crossing repeats its vertex exactly: drop exact repeats (only those, so that the
+  // parts keep every parent vertex and tile the parent).
+  auto push = [](std::array<Vec2, kCap>& part, int& count, const Vec2& v) {
+    if (count > 0 && v == part[static_cast<std::size_t>(count - 1)]) return;
+    part[static_cast<std::size_t>(count++)] = v;
+  };
+  for (int k = 0; k < n; ++k) {
+    const int k1 = (k + 1) % n;
+    const auto ku = static_cast<std::size_t>(k), k1u = static_cast<std::size_t>(k1);
+    const Vec2& v = p[k];
+    const Vec2& u = p[k1];
+    if (side[ku] >= 0) push(left, nl, v);
+    if (side[ku] <= 0) push(right, nr, v);
+    if (side[ku] * side[k1u] < 0) {
+      // One crossing point per edge, shared by both parts. Interpolate from the nearer end.
+      // (The exact signs differ; the double distances may not, near the line: then t = 1/2
+      // and the snapping below decides.)
+      const double den = dist[ku] - dist[k1u];
+      double t = den != 0.0 ? dist[ku] / den : 0.5;        // from v
+      double t1 = den != 0.0 ? -dist[k1u] / den : 0.5;     // from u, = 1 - t
+      if (!std::isfinite(t) || !std::isfinite(t1)) t = t1 = 0.5;
+      t = std::clamp(t, 0.0, 1.0);
+      t1 = std::clamp(t1, 0.0, 1.0);
+      Vec2 x = t <= 0.5 ? Vec2(v + t * (u - v)) : Vec2(u + t1 * (v - u));
+      if ((x - v).norm() <= tol) {
+        x = v;
+      } else if ((x - u).norm() <= tol) {
+        x = u;
+      }
+      push(left, nl, x);
+      push(right, nr, x);
+    }
+  }
+  // Close the ring: the last point may repeat the first.
+  if (nl > 1 && left[static_cast<std::size_t>(nl - 1)] == left[0]) --nl;
+  if (nr > 1 && right[static_cast<std::size_t>(nr - 1)] == right[0]) --nr;
+  if (nl < 3 || nr < 3 || nl > kMaxPolygonVertices || nr > kMaxPolygonVertices) return std::nullopt;
+
+  ConvexPolygon pl(left.begin(), left.begin() + nl);
+  ConvexPolygon pr(right.begin(), right.begin() + nr);
+  if (validation_error(pl, min_area) || validation_error(pr, min_area)) return std::nullopt;
+  return std::make_pair(std::move(pl), std::move(pr));
+}
+
+}  // namespace rubble
