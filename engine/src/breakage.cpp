@@ -183,6 +183,14 @@ CandidatePlane evaluate_candidate(std::span<const Load> loads, int origin_load, 
   return c;
 }
 
+double longest_failing_line(double sum_of_magnitudes, double resultant, double thickness,
+                            const BreakageParams& p) noexcept {
+  const double c = p.internal_cohesion, mu = p.internal_friction;
+  const double bound = 0.5 * (sum_of_magnitudes + resultant);
+  return c > 0.0 ? (1.0 + 1e-12) * std::sqrt(1.0 + mu * mu) * bound / (c * thickness)
+                 : std::numeric_limits<double>::infinity();
+}
+
 FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
                                  std::span<const Load> loads, const BreakageParams& p,
                                  const FragmentPredicate& admissible) {
@@ -209,9 +217,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   // The force bound. A part's force is f_O + (loads in it) = R - (loads only in the other part),
   // so |f_part| <= min(|f_O| + S_part, |R| + S_other) <= (S + |R|) / 2, and
   // |f_s| + mu f_n <= sqrt(1 + mu^2) |f_part|: a line longer than L_crit has F < 0.
-  const double bound = 0.5 * (total + resultant.norm());
-  const double l_crit = c > 0.0 ? (1.0 + 1e-12) * std::sqrt(1.0 + mu * mu) * bound / (c * thickness)
-                                : std::numeric_limits<double>::infinity();
+  const double l_crit = longest_failing_line(total, resultant.norm(), thickness, p);
   if (!(l_crit >= min_line) || total == 0.0) return out;  // nothing can fail: no work
   const double l_crit2 = l_crit * l_crit;
 

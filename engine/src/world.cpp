@@ -72,6 +72,7 @@ std::uint32_t World<Mode>::add_particle(const Shape& world_shape, double thickne
   thickness_.push_back(thickness);
   length_scale_.emplace_back();
   radius_.emplace_back();
+  longest_edge_.emplace_back();
   body_shape_.emplace_back();
   world_shape_.emplace_back();
   box_.emplace_back();
@@ -108,6 +109,7 @@ void World<Mode>::set_particle_shape(std::uint32_t i, const Shape& world_shape, 
   (void)t;
   length_scale_[i] = std::sqrt(a / M_PI);
   radius_[i] = circumradius(body, Vec2::Zero());
+  longest_edge_[i] = longest_edge(body);
   body_shape_[i] = body;
   world_shape_[i] = world_shape;
   box_[i] = Mode::bounds(world_shape);
@@ -640,14 +642,12 @@ void World<Mode>::breakage_pass() {
   }
   for (std::size_t i = 0; i < n; ++i) incidence_start_[i + 1] += incidence_start_[i];
   incidence_.resize(incidence_start_[n]);
-  {
-    std::vector<std::uint32_t> fill(incidence_start_.begin(), incidence_start_.end() - 1);
-    for (std::uint32_t k = 0; k < pairs_.size(); ++k) {
-      const ContactPair<Mode>& p = pairs_[k];
-      if (!p.active) continue;
-      incidence_[fill[p.i]++] = k;
-      if (!p.with_boundary()) incidence_[fill[p.j]++] = k;
-    }
+  incidence_fill_.assign(incidence_start_.begin(), incidence_start_.end() - 1);
+  for (std::uint32_t k = 0; k < pairs_.size(); ++k) {
+    const ContactPair<Mode>& p = pairs_[k];
+    if (!p.active) continue;
+    incidence_[incidence_fill_[p.i]++] = k;
+    if (!p.with_boundary()) incidence_[incidence_fill_[p.j]++] = k;
   }
 
   const double min_dt = params_.time_step / params_.time_step_safety;
@@ -672,6 +672,22 @@ void World<Mode>::breakage_pass() {
     if (generation_[i] >= breakage_.generation_limit) {
       gen.fetch_add(1, relaxed);
       return;
+    }
+    // The force bound first, straight from the pair records: most particles of a bed carry
+    // far too little to fail on any line, and are done with here.
+    {
+      double sum = 0.0;
+      Vec resultant = Mode::zero();
+      for (std::uint32_t k = begin; k < end; ++k) {
+        const ContactPair<Mode>& p = pairs_[incidence_[k]];
+        sum += p.force.norm();
+        resultant += p.i == i ? Vec(-p.force) : p.force;
+      }
+      if (longest_failing_line(sum, resultant.norm(), thickness_[i], breakage_) <
+          breakage_.min_line_fraction * longest_edge_[i]) {
+        checks.fetch_add(1, relaxed);
+        return;
+      }
     }
     thread_local std::vector<Load> loads;
     loads.clear();
@@ -789,6 +805,7 @@ bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& a
   thickness_.push_back(thickness_[i]);
   length_scale_.emplace_back();
   radius_.emplace_back();
+  longest_edge_.emplace_back();
   body_shape_.emplace_back();
   world_shape_.emplace_back();
   box_.emplace_back();
@@ -881,7 +898,7 @@ template <class Mode>
 std::size_t World<Mode>::memory_bytes() const {
   return bytes_of(position_) + bytes_of(orientation_) + bytes_of(velocity_) + bytes_of(angular_velocity_) +
          bytes_of(force_) + bytes_of(torque_) + bytes_of(mass_) + bytes_of(inv_mass_) + bytes_of(inertia_) +
-         bytes_of(inv_inertia_) + bytes_of(thickness_) + bytes_of(length_scale_) + bytes_of(radius_) +
+         bytes_of(inv_inertia_) + bytes_of(thickness_) + bytes_of(length_scale_) + bytes_of(radius_) + bytes_of(longest_edge_) +
          bytes_of(body_shape_) + bytes_of(world_shape_) + bytes_of(box_) + bytes_of(ref_position_) +
          bytes_of(ref_orientation_) + bytes_of(id_) + bytes_of(generation_) + bytes_of(pairs_) +
          bytes_of(pairs_scratch_) + bytes_of(grid_cell_start_) + bytes_of(grid_order_) + bytes_of(grid_cell_of_);

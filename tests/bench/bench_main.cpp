@@ -241,6 +241,77 @@ Result run_bed260(const std::string& name, int threads, const Options& opt) {
   return r;
 }
 
+// --- breakage_overhead: the cost of the breakage check ---------------------------------------
+//
+// The settled 260-block bed under a lid at P = 11.03 kPa (N = P L t), consolidated; then two
+// copies of that state step side by side, in alternating chunks (so that the machine's load
+// hits both alike): one without breakage, one with it checked every step at a cohesion high
+// enough that nothing breaks (so both do the same contact work). Reported: their throughput
+// ratio, and the work the check did (particles checked, candidate planes evaluated).
+void run_breakage_overhead(const Options& opt) {
+  const Snapshot& snap = specimen(opt);
+  rubble::EngineParams params;
+  params.threads = 1;
+  PrismWorld world(params);
+  rubble::add_open_box(world, snap.length, snap.height);
+  double top = 0.0;
+  for (std::size_t i = 0; i < snap.shapes.size(); ++i) {
+    world.add_particle(snap.shapes[i], snap.thickness[i], snap.velocity[i], snap.angular_velocity[i]);
+    top = std::max(top, rubble::bounding_box(snap.shapes[i]).hi.y());
+  }
+  const double pressure = 11.03e3, t = kBlock.thickness;
+  const double load = pressure * snap.length * t;
+  world.add_lid("lid", rubble::ConvexPolygon{{0.001, top + 0.002}, {snap.length - 0.001, top + 0.002},
+                                            {snap.length - 0.001, top + 0.012}, {0.001, top + 0.012}},
+                1.0, load);
+  world.set_global_damping(20.0);
+  const auto t0 = Clock::now();
+  world.run(scaled(30000, opt.steps_scale, 200));
+  world.set_global_damping(0.0);
+  world.run(scaled(2000, opt.steps_scale, 50));
+  fmt::print(stderr, "[breakage_overhead] consolidated under N = {:.1f} N in {:.1f} s\n", load, seconds_since(t0));
+
+  // The weakest cohesion of the study's range that breaks nothing over a trial stretch.
+  double cohesion = 500e3;
+  const std::uint64_t trial = scaled(4000, opt.steps_scale, 50);
+  for (;;) {
+    PrismWorld probe = world;
+    rubble::BreakageParams b;
+    b.internal_cohesion = cohesion;
+    probe.set_breakage(b);
+    probe.run(trial);
+    if (probe.breakage_counters().splits == 0) break;
+    cohesion *= 2.0;
+  }
+  PrismWorld off = world;
+  PrismWorld on = world;
+  rubble::BreakageParams b;
+  b.internal_cohesion = cohesion;
+  on.set_breakage(b);
+  const std::uint64_t chunk = scaled(2000, opt.steps_scale, 20);
+  const int chunks = 10;
+  double t_off = 0.0, t_on = 0.0;
+  for (int k = 0; k < chunks; ++k) {
+    auto c0 = Clock::now();
+    off.run(chunk);
+    t_off += seconds_since(c0);
+    c0 = Clock::now();
+    on.run(chunk);
+    t_on += seconds_since(c0);
+  }
+  const double steps = static_cast<double>(chunk) * chunks;
+  const double n = static_cast<double>(world.particle_count());
+  const auto& bc = on.breakage_counters();
+  const double checks_per_step = static_cast<double>(bc.particle_checks) / static_cast<double>(bc.passes);
+  const double candidates_per_check =
+      bc.particle_checks > 0 ? static_cast<double>(bc.candidates) / static_cast<double>(bc.particle_checks) : 0.0;
+  fmt::print("bench case=breakage_overhead particles={} ratio_on_off={:.3f} particle_steps_per_s_off={:.0f} "
+             "particle_steps_per_s_on={:.0f} cohesion_pa={:.0f} splits={} checks_per_step={:.1f} "
+             "candidates_per_check={:.1f} contacts_per_particle={:.2f}\n",
+             world.particle_count(), t_off / t_on, n * steps / t_off, n * steps / t_on, cohesion, bc.splits,
+             checks_per_step, candidates_per_check, static_cast<double>(on.active_contacts()) / n);
+}
+
 // --- scale_N: brick beds of N blocks ----------------------------------------------------------
 
 Result run_scale(const std::string& name, int target, const Options& opt) {
@@ -312,7 +383,7 @@ Result run_scale(const std::string& name, int target, const Options& opt) {
 
 int main(int argc, char** argv) {
   CLI::App app{"rubble-bench: particle-steps per second and memory of the DEM step"};
-  const std::vector<std::string> all = {"bed260_t1", "bed260_t2", "scale_250",
+  const std::vector<std::string> all = {"bed260_t1", "bed260_t2", "breakage_overhead", "scale_250",
                                         "scale_1000", "scale_4000", "scale_16000"};
   std::vector<std::string> cases;
   Options opt;
@@ -338,6 +409,10 @@ int main(int argc, char** argv) {
   try {
     for (const auto& name : selected) {
       Result r;
+      if (name == "breakage_overhead") {
+        run_breakage_overhead(opt);
+        continue;
+      }
       if (name == "bed260_t1") {
         r = run_bed260(name, 1, opt);
       } else if (name == "bed260_t2") {

@@ -134,6 +134,13 @@ std::vector<Vec2> boundary_mesh(const ConvexPolygon& omega, double spacing);
 CandidatePlane evaluate_candidate(std::span<const Load> loads, int origin_load, const Vec2& end,
                                   int side, double thickness, const BreakageParams& p);
 
+// The force bound of the search: no line longer than this (m) can fail, for loads whose
+// magnitudes sum to `sum_of_magnitudes` (S, N) with resultant magnitude `resultant` (|R|, N) on
+// a prism of thickness t (m): L_crit = sqrt(1 + mu^2) (S + |R|) / (2 c t). The World uses it to
+// skip a particle before gathering its loads when L_crit < min_line_fraction * w.
+double longest_failing_line(double sum_of_magnitudes, double resultant, double thickness,
+                            const BreakageParams& p) noexcept;
+
 // Admissibility predicate of the caller: (left fragment, right fragment) -> accepted.
 using FragmentPredicate = std::function<bool(const ConvexPolygon&, const ConvexPolygon&)>;
 

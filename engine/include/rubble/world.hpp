@@ -289,7 +289,8 @@ class World {
   std::vector<BreakageEvent<Mode>> events_;
   double shear_displacement_ = 0.0;
   // Per-particle incidence of active contacts (pair indices, in pair order), for the check.
-  std::vector<std::uint32_t> incidence_start_, incidence_;
+  std::vector<std::uint32_t> incidence_start_, incidence_, incidence_fill_;
+  std::vector<double> longest_edge_;  // w of each particle, m (cold: breakage only)
 };
 
 using PrismWorld = World<PrismMode>;
