@@ -9,9 +9,7 @@ namespace rubble {
 BoxWalls add_open_box(PrismWorld& world, double length, double height, double wall_thickness) {
   const double w = wall_thickness;
   BoxWalls b;
-  auto slab = [](double x0, double y0, double x1, double y1) {
-    return ConvexPolygon{{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}};
-  };
+  const auto slab = &ConvexPolygon::box;
   b.floor = world.add_fixed_wall("floor", slab(-w, -w, length + w, 0.0));
   b.left = world.add_fixed_wall("left wall", slab(-w, 0.0, 0.0, height));
   b.right = world.add_fixed_wall("right wall", slab(length, 0.0, length + w, height));

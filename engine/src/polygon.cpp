@@ -27,6 +27,10 @@ ConvexPolygon ConvexPolygon::rectangle(double width, double height) {
   return ConvexPolygon{{-a, -b}, {a, -b}, {a, b}, {-a, b}};
 }
 
+ConvexPolygon ConvexPolygon::box(double x0, double y0, double x1, double y1) {
+  return ConvexPolygon{{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}};
+}
+
 ConvexPolygon ConvexPolygon::regular(int n, double r) {
   ConvexPolygon p;
   for (int k = 0; k < n; ++k) {

@@ -59,6 +59,18 @@ std::uint32_t World<Mode>::add_particle(const Shape& world_shape, double thickne
   const std::size_t index = position_.size();
   validate(world_shape, fmt::format("particle {}: shape", index));
   require_positive(fmt::format("particle {}: thickness", index), thickness, "m");
+  grow_particle_arrays(thickness);
+  const auto i = static_cast<std::uint32_t>(index);
+  set_particle_shape(i, world_shape, velocity, angular_velocity,
+                     params_.density * thickness * area(world_shape), 0);
+  rebuild_requested_ = true;
+  if (initialized_) check_time_step();
+  return i;
+}
+
+// One more slot in every per-particle array; set_particle_shape fills it.
+template <class Mode>
+void World<Mode>::grow_particle_arrays(double thickness) {
   position_.emplace_back();
   orientation_.emplace_back();
   velocity_.emplace_back();
@@ -80,12 +92,6 @@ std::uint32_t World<Mode>::add_particle(const Shape& world_shape, double thickne
   ref_orientation_.emplace_back();
   id_.emplace_back();
   generation_.emplace_back();
-  const auto i = static_cast<std::uint32_t>(index);
-  set_particle_shape(i, world_shape, velocity, angular_velocity,
-                     params_.density * thickness * area(world_shape), 0);
-  rebuild_requested_ = true;
-  if (initialized_) check_time_step();
-  return i;
 }
 
 // (Re)defines particle i from a shape in world coordinates: body frame at its centroid,
@@ -792,27 +798,7 @@ bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& a
   const auto j = static_cast<std::uint32_t>(position_.size());
 
   // Append the second fragment (same thickness), then redefine the parent as the first.
-  position_.emplace_back();
-  orientation_.emplace_back();
-  velocity_.emplace_back();
-  angular_velocity_.emplace_back();
-  force_.push_back(Mode::zero());
-  torque_.push_back({});
-  mass_.emplace_back();
-  inv_mass_.emplace_back();
-  inertia_.emplace_back();
-  inv_inertia_.emplace_back();
-  thickness_.push_back(thickness_[i]);
-  length_scale_.emplace_back();
-  radius_.emplace_back();
-  longest_edge_.emplace_back();
-  body_shape_.emplace_back();
-  world_shape_.emplace_back();
-  box_.emplace_back();
-  ref_position_.emplace_back();
-  ref_orientation_.emplace_back();
-  id_.emplace_back();
-  generation_.emplace_back();
+  grow_particle_arrays(thickness_[i]);
   set_particle_shape(i, keep, Mode::point_velocity(vp, wp, c_keep - xp), wp, m_keep, generation);
   set_particle_shape(j, append, Mode::point_velocity(vp, wp, c_append - xp), wp, m_append, generation);
 

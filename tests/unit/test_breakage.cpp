@@ -24,6 +24,8 @@
 #include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include "shapes.hpp"
+
 #include "rubble/breakage.hpp"
 #include "rubble/error.hpp"
 #include "rubble/overlap.hpp"
@@ -31,6 +33,8 @@
 #include "rubble/rng.hpp"
 
 using namespace rubble;
+using rubble::testing::box;
+using rubble::testing::random_convex;
 
 namespace {
 
@@ -65,16 +69,6 @@ double critical_scale(const std::vector<Load>& unit_loads, BreakageParams p) {
   const FailureSearch s = search(unit_loads, 1.0, p);
   EXPECT_TRUE(s.best.has_value());
   return s.best ? c / s.best->failure : kInf;
-}
-
-ConvexPolygon random_convex(Rng& rng, int points, double scale, const Vec2& at) {
-  std::vector<Vec2> pts;
-  for (int k = 0; k < points; ++k) {
-    const double r = scale * std::sqrt(rng.uniform());
-    const double a = rng.uniform(0.0, 2.0 * M_PI);
-    pts.push_back(at + Vec2(r * std::cos(a), r * std::sin(a)));
-  }
-  return convex_hull(pts);
 }
 
 // Every invariant of a split of `parent` (see split_polygon in breakage.hpp). The fragments'
@@ -769,4 +763,14 @@ TEST(MeshConvergence, ShearCriticalLoadConvergesAndTheDefaultIsWithinOnePercent)
   const double by_default = critical_scale(loads, BreakageParams{});
   EXPECT_NEAR(by_default, finest, 0.01 * finest);
   EXPECT_LE(BreakageParams{}.mesh_spacing, 1.0 / 20.0);  // SPEC.md 4.3: spacing <= w/20
+}
+
+TEST(BasePlane, ProjectionDropsTheOutOfPlanePart) {
+  const Eigen::Vector3d f(3.0, -4.0, 12.0);
+  const Eigen::Vector3d p = project_onto_base_plane(f, kPrismBasePlane);
+  EXPECT_EQ(p, Eigen::Vector3d(3.0, -4.0, 0.0));  // prism mode: the in-plane force
+  const Eigen::Vector3d e = Eigen::Vector3d(1.0, 2.0, 2.0) / 3.0;
+  const Eigen::Vector3d q = project_onto_base_plane(f, e);
+  EXPECT_NEAR(q.dot(e), 0.0, 1e-12);
+  EXPECT_NEAR((f - q).cross(e).norm(), 0.0, 1e-12);  // only the e_b part was removed
 }

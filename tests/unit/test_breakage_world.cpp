@@ -6,18 +6,18 @@
 
 #include <gtest/gtest.h>
 
+#include "shapes.hpp"
+
 #include "rubble/bed.hpp"
 #include "rubble/breakage.hpp"
 #include "rubble/overlap.hpp"
 #include "rubble/world.hpp"
 
 using namespace rubble;
+using rubble::testing::box;
+using rubble::testing::random_convex;
 
 namespace {
-
-ConvexPolygon box(double x0, double y0, double x1, double y1) {
-  return ConvexPolygon{{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}};
-}
 
 double angular_momentum(const PrismWorld& w) {
   double l = 0.0;
@@ -57,7 +57,7 @@ TEST(BreakageWorld, ThousandsOfSplitsConserveMassAndMomentum) {
                    Vec2(rng.uniform(-1, 1), rng.uniform(-1, 1)), rng.uniform(-20, 20));
   }
   int splits = 0, refused = 0;
-  for (int trial = 0; trial < 4000; ++trial) {
+  for (int trial = 0; trial < 8000; ++trial) {
     const auto i = static_cast<std::uint32_t>(rng.below(w.particle_count()));
     const ConvexPolygon parent = w.world_shapes()[i];
     const Vec2 through = centroid(parent) + Vec2(rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01));
@@ -84,7 +84,7 @@ TEST(BreakageWorld, ThousandsOfSplitsConserveMassAndMomentum) {
     EXPECT_NEAR(angular_momentum(w), l0, 1e-12 * (1.0 + std::abs(l0)));
     EXPECT_EQ(w.generations()[i], w.generations()[j]);
   }
-  EXPECT_GT(splits, 1500);
+  EXPECT_GT(splits, 3000);
   // Tiny pieces are refused (the sliver threshold), never made.
   EXPECT_GT(refused, 0);
 }

@@ -5,6 +5,8 @@
 
 #include <gtest/gtest.h>
 
+#include "shapes.hpp"
+
 #include <Eigen/Geometry>
 
 #include "rubble/error.hpp"
@@ -13,22 +15,10 @@
 #include "rubble/rng.hpp"
 
 using namespace rubble;
+using rubble::testing::box;
+using rubble::testing::random_convex;
 
 namespace {
-
-ConvexPolygon random_convex(Rng& rng, int points, double scale, const Vec2& at) {
-  std::vector<Vec2> pts;
-  for (int k = 0; k < points; ++k) {
-    const double r = scale * std::sqrt(rng.uniform());
-    const double t = rng.uniform(0.0, 2.0 * M_PI);
-    pts.push_back(at + Vec2(r * std::cos(t), r * std::sin(t)));
-  }
-  return convex_hull(pts);
-}
-
-ConvexPolygon box(double x0, double y0, double x1, double y1) {
-  return ConvexPolygon{{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}};
-}
 
 // Triangle mass properties from side lengths (Heron; J_c = A (a^2 + b^2 + c^2) / 36).
 struct Tri {

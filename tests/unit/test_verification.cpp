@@ -4,17 +4,17 @@
 
 #include <gtest/gtest.h>
 
+#include "shapes.hpp"
+
 #include "rubble/bed.hpp"
 #include "rubble/error.hpp"
 #include "rubble/world.hpp"
 
 using namespace rubble;
+using rubble::testing::box;
+using rubble::testing::random_convex;
 
 namespace {
-
-ConvexPolygon box(double x0, double y0, double x1, double y1) {
-  return ConvexPolygon{{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}};
-}
 
 constexpr double kW = 0.030, kH = 0.020, kT = 0.040;
 

@@ -7,17 +7,17 @@
 #include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include "shapes.hpp"
+
 #include "rubble/bed.hpp"
 #include "rubble/error.hpp"
 #include "rubble/world.hpp"
 
 using namespace rubble;
+using rubble::testing::box;
+using rubble::testing::random_convex;
 
 namespace {
-
-ConvexPolygon box(double x0, double y0, double x1, double y1) {
-  return ConvexPolygon{{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}};
-}
 
 // 200 blocks placed at random (without overlap, 44 % of a 0.5 x 0.55 m region) with random
 // velocities up to 0.5 m/s, colliding and settling in a 0.5 m box. Returns the state hash

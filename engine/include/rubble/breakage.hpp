@@ -63,9 +63,23 @@
 #include <utility>
 #include <vector>
 
+#include <Eigen/Geometry>
+
 #include "rubble/polygon.hpp"
 
 namespace rubble {
+
+// Base planes (SPEC.md section 4.1-4.2). Failure planes are perpendicular to a base plane of
+// unit normal e_b fixed in the particle's body frame; forces and their points of application
+// are projected onto it, f* = f - (f . e_b) e_b, and the out-of-plane part (bending) is ignored.
+// In prism mode the base plane is the box plane, e_b = z, for every particle and fragment
+// (fragments inherit it), so the projected boundary is the polygon itself and the projected
+// forces are the in-plane forces: the functions below then take 2D values directly. A
+// polyhedron mode projects with this function before calling them.
+inline Eigen::Vector3d project_onto_base_plane(const Eigen::Vector3d& f, const Eigen::Vector3d& e_b) noexcept {
+  return f - f.dot(e_b) * e_b;
+}
+inline const Eigen::Vector3d kPrismBasePlane{0.0, 0.0, 1.0};  // e_b of prism mode: z
 
 struct BreakageParams {
   // Mohr-Coulomb strength of the particle material (SPEC.md section 4.6 and 7).

@@ -45,6 +45,8 @@ class ConvexPolygon {
   }
 
   static ConvexPolygon rectangle(double width, double height);  // centred at the origin
+  // The axis-aligned rectangle [x0, x1] x [y0, y1] (x0 < x1, y0 < y1), m.
+  static ConvexPolygon box(double x0, double y0, double x1, double y1);
   static ConvexPolygon regular(int n, double circumradius);     // centred at the origin
 
   int size() const noexcept { return n_; }

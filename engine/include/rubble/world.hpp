@@ -231,6 +231,7 @@ class World {
   void check_time_step() const;
   void breakage_pass();
   bool apply_split(std::uint32_t i, const Shape& keep, const Shape& append, const Vec& a, const Vec& b);
+  void grow_particle_arrays(double thickness);
   void set_particle_shape(std::uint32_t i, const Shape& world_shape, const Vec& velocity,
                           AngularVelocity angular_velocity, double mass, int generation);
   void place_all();
