@@ -144,7 +144,8 @@ class World {
 
   // --- building the scene -------------------------------------------------------------------
   // A particle from its shape in world coordinates (validated: convex, counter-clockwise);
-  // thickness along z in m. Returns its index. Its id is the index at creation.
+  // thickness along z in m. Returns its index. Ids are unique and never reused (fragments get
+  // new ones), so an id equals the index only until the first split.
   std::uint32_t add_particle(const Shape& world_shape, double thickness,
                              const Vec& velocity = Mode::zero(), AngularVelocity angular_velocity = {});
   // Boundaries from their shape in world coordinates. Returns the boundary index.
