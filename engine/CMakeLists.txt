@@ -12,14 +12,15 @@ add_library(rubble_engine
   src/world.cpp
   src/bed.cpp
   src/breakage.cpp
+  src/analysis.cpp
 )
 add_library(rubble::engine ALIAS rubble_engine)
 target_include_directories(rubble_engine PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_compile_features(rubble_engine PUBLIC cxx_std_20)
 target_link_libraries(rubble_engine PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE fmt::fmt CGAL::CGAL)
-target_compile_definitions(rubble_engine PUBLIC
-  RUBBLE_VERSION="${PROJECT_VERSION}" RUBBLE_GIT_REVISION="${RUBBLE_GIT_REVISION}")
+configure_file(src/version.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/version.cpp @ONLY)
+target_sources(rubble_engine PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/version.cpp)
 if(RUBBLE_NATIVE)
   target_compile_options(rubble_engine PUBLIC -march=native)
 endif()

@@ -19,5 +19,6 @@ rubble_add_test(test_verification LABELS verification SOURCES unit/test_verifica
 rubble_add_test(test_world       LABELS unit         SOURCES unit/test_world.cpp)
 rubble_add_test(test_breakage    LABELS unit         SOURCES unit/test_breakage.cpp)
 rubble_add_test(test_breakage_world LABELS unit     SOURCES unit/test_breakage_world.cpp)
+rubble_add_test(test_analysis    LABELS unit         SOURCES unit/test_analysis.cpp)
 
 add_subdirectory(bench)

@@ -16,6 +16,7 @@
 
 #include "rubble/bed.hpp"
 #include "rubble/error.hpp"
+#include "rubble/version.hpp"
 
 namespace {
 
@@ -63,7 +64,7 @@ int run_settle(int blocks, const std::string& size, std::uint64_t seed, int thre
   const auto& floor = world.boundary(0);
   double top = 0.0;
   for (const auto& s : world.world_shapes()) top = std::max(top, bounding_box(s).hi.y());
-  fmt::print("rubble {} ({}) — settling bed\n", RUBBLE_VERSION, RUBBLE_GIT_REVISION);
+  fmt::print("rubble {} ({}) — settling bed\n", rubble::engine_version(), rubble::git_revision());
   fmt::print("  blocks               {} ({} x {} x {} mm), seed {}\n", placed, block.width * 1e3,
              block.height * 1e3, block.thickness * 1e3, seed);
   fmt::print("  box length           {} m\n", length);
