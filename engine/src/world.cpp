@@ -102,7 +102,6 @@ void World<Mode>::set_particle_shape(std::uint32_t i, const Shape& world_shape, 
   const Vec c = centroid(world_shape);
   const Shape body = translated(world_shape, -c);
   const double a = area(body);
-  const double t = thickness_[i];
   position_[i] = c;
   orientation_[i] = Orientation{};
   velocity_[i] = velocity;
@@ -112,7 +111,6 @@ void World<Mode>::set_particle_shape(std::uint32_t i, const Shape& world_shape, 
   // Polar moment of the uniform prism, scaled to the given mass.
   inertia_[i] = mass * polar_moment(body) / a;
   inv_inertia_[i] = 1.0 / inertia_[i];
-  (void)t;
   length_scale_[i] = std::sqrt(a / M_PI);
   radius_[i] = circumradius(body, Vec2::Zero());
   longest_edge_[i] = longest_edge(body);
