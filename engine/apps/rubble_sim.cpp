@@ -30,7 +30,7 @@ int run_settle(int blocks, const std::string& size, std::uint64_t seed, int thre
   } else if (size != "small") {
     throw Error(ErrorCode::invalid_input, fmt::format("size = '{}' is not one of: small, large", size));
   }
-  require_range("blocks", blocks, "", 1, 100000);
+  require_range("blocks", blocks, "blocks", 1, 100000);
   require_range("time", sim_time, "s", 1e-4, 100.0);
   require_range("length", length, "m", 0.1, 100.0);
 

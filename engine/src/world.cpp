@@ -281,7 +281,8 @@ void World<Mode>::initialize() {
   check_time_step();
   place_all();
   rebuild_neighbours();
-  compute_contacts();
+  // The initial forces: no drift has happened yet, so the tangential springs get no increment.
+  compute_contacts(0.0);
   accumulate_forces();
   initialized_ = true;
 }
@@ -295,7 +296,7 @@ void World<Mode>::step() {
   time_ += dt;
   place_all();
   if (needs_rebuild()) rebuild_neighbours();
-  compute_contacts();
+  compute_contacts(dt);
   accumulate_forces();
   counters_.contact_evaluations += static_cast<std::uint64_t>(active_contacts_);
   if (breakage_.enabled() && (counters_.steps + 1) % static_cast<std::uint64_t>(breakage_.check_interval) == 0)
@@ -518,9 +519,8 @@ void World<Mode>::rebuild_neighbours() {
 // Narrow phase and contact law
 
 template <class Mode>
-void World<Mode>::compute_contacts() {
+void World<Mode>::compute_contacts(double dt) {
   const int np = static_cast<int>(pairs_.size());
-  const double dt = params_.time_step;
   const double inv_density = 1.0 / params_.density;
   parallel_for(np, params_.threads, params_.parallel_min_items, [&](int k) {
     ContactPair<Mode>& p = pairs_[k];

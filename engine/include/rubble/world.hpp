@@ -238,7 +238,8 @@ class World {
   void place_all();
   bool needs_rebuild() const;
   void rebuild_neighbours();
-  void compute_contacts();
+  // dt: the step over which the tangential springs are incremented (0: forces only).
+  void compute_contacts(double dt);
   void accumulate_forces();
   void kick(double half_dt);
   void drift(double dt);
