@@ -21,8 +21,10 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   # command line, configuration, logging, JSON
   libcli11-dev libtomlplusplus-dev libfmt-dev libspdlog-dev nlohmann-json3-dev
-  # /usr/bin/python3: tests that read our files as a user would, figures, second client
-  python3 python3-h5py python3-matplotlib python3-grpcio python3-protobuf python3-vtk9
+  # /usr/bin/python3: tests that read our files as a user would, figures, second client.
+  # python3-paraview (ParaView 5.11's VTK 9.2) rather than python3-vtk9: Debian's VTK 9.1 build
+  # has no XDMF reader, and the two packages conflict.
+  python3 python3-h5py python3-matplotlib python3-grpcio python3-protobuf python3-paraview
   python3-numpy
 )
 

@@ -4,7 +4,7 @@ find_package(GTest REQUIRED)
 function(rubble_add_test name)
   cmake_parse_arguments(T "" "TIMEOUT" "SOURCES;LABELS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
-  target_link_libraries(${name} PRIVATE rubble::engine GTest::gtest GTest::gtest_main fmt::fmt)
+  target_link_libraries(${name} PRIVATE rubble::engine rubble::io GTest::gtest GTest::gtest_main fmt::fmt)
   rubble_set_warnings(${name})
   add_test(NAME ${name} COMMAND ${name})
   if(NOT T_TIMEOUT)
@@ -20,5 +20,19 @@ rubble_add_test(test_world       LABELS unit         SOURCES unit/test_world.cpp
 rubble_add_test(test_breakage    LABELS unit         SOURCES unit/test_breakage.cpp)
 rubble_add_test(test_breakage_world LABELS unit     SOURCES unit/test_breakage_world.cpp)
 rubble_add_test(test_analysis    LABELS unit         SOURCES unit/test_analysis.cpp)
+rubble_add_test(test_config      LABELS unit         SOURCES unit/test_config.cpp)
+rubble_add_test(test_h5io        LABELS unit         SOURCES unit/test_h5io.cpp)
+rubble_add_test(test_shear_box   LABELS scene        SOURCES unit/test_shear_box.cpp)
+
+# Tests that use the runner and read its files as a user would: Debian's /usr/bin/python3 (h5py,
+# vtk); `python3` on PATH may be another interpreter without them.
+set(RUBBLE_PYTHON /usr/bin/python3)
+add_test(NAME test_run_file_python
+         COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/python/test_run_file.py
+                 --sim $<TARGET_FILE:rubble-sim>)
+add_test(NAME test_cli_errors_python
+         COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/python/test_cli_errors.py
+                 --sim $<TARGET_FILE:rubble-sim>)
+set_tests_properties(test_run_file_python test_cli_errors_python PROPERTIES LABELS "runner" TIMEOUT 600)
 
 add_subdirectory(bench)

@@ -1,28 +1,307 @@
 // rubble-sim: the local runner (one scene on this machine, no server).
 //
+//   rubble-sim pack RUN.toml -o PACKING.h5 [--threads N]
+//       Makes the packing the run file describes (SPEC.md section 5) and saves it.
+//   rubble-sim shear RUN.toml -o RUN.h5 [--packing PACKING.h5] [--preset NAME] [--threads N]
+//       Runs one direct shear test; without --packing the packing is made first, in memory.
+//   rubble-sim summary RUN.h5 [--json]
+//       Prints the summary stored in a run file.
+//   rubble-sim presets
+//       Lists the fidelity presets and their knobs.
 //   rubble-sim settle [--blocks N] [--size small|large] [--seed S] [--threads T] [--time SECONDS]
 //       A bed of blocks dropped into a box settles under gravity; prints a summary.
 //
-// Shear-box subcommands (packing, shear runs from TOML, summaries) arrive with the shear-box
-// issue; see README.md.
+// Exit status: 0 done, 2 invalid input (nothing written), 3 file error, 4 numerical failure,
+// 130 interrupted (SIGINT/SIGTERM; nothing written). A progress bar is drawn on a terminal
+// only; piped or in CI the runner prints the results and nothing else.
+#include <atomic>
 #include <chrono>
+#include <csignal>
 #include <cstdio>
+#include <ctime>
 #include <string>
 
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
+#include <nlohmann/json.hpp>
 
 #include "rubble/bed.hpp"
+#include "rubble/config.hpp"
 #include "rubble/error.hpp"
+#include "rubble/h5io.hpp"
+#include "rubble/shear_box.hpp"
 #include "rubble/version.hpp"
 
 namespace {
 
+using namespace rubble;
+using Clock = std::chrono::steady_clock;
+
+std::atomic<bool> g_interrupted{false};
+extern "C" void on_signal(int) { g_interrupted.store(true); }
+
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+std::string format_duration(double s) {
+  if (!(s >= 0.0) || s > 1e7) return "--:--";
+  const auto total = static_cast<long>(s + 0.5);
+  if (total >= 3600) return fmt::format("{}:{:02}:{:02}", total / 3600, (total / 60) % 60, total % 60);
+  return fmt::format("{:02}:{:02}", total / 60, total % 60);
+}
+
+// Progress on a terminal only, redrawn at most five times a second; always honours SIGINT.
+class ProgressBar {
+ public:
+  ProgressBar() : tty_(isatty(STDERR_FILENO) != 0), start_(Clock::now()), last_(start_) {}
+  bool operator()(const Progress& p) {
+    if (g_interrupted.load()) return false;
+    if (p.phase == "shearing") {
+      // The shearing rate of this machine, from the first sample to the last one seen.
+      const auto now = Clock::now();
+      if (!shear_seen_) {
+        shear_seen_ = true;
+        first_shear_ = now;
+        first_delta_ = p.shear_displacement;
+        first_steps_ = p.steps;
+      }
+      last_shear_ = now;
+      last_delta_ = p.shear_displacement;
+      shear_particle_steps_ += static_cast<double>(p.steps - last_steps_seen_) * static_cast<double>(p.particles);
+      if (p.steps == first_steps_) shear_particle_steps_ = 0.0;
+      last_steps_seen_ = p.steps;
+    }
+    if (!tty_) return true;
+    const auto now = Clock::now();
+    if (std::chrono::duration<double>(now - last_).count() < 0.2) return true;
+    const double dt = std::chrono::duration<double>(now - last_).count();
+    const double rate = static_cast<double>(p.steps - last_steps_) / dt;
+    last_ = now;
+    last_steps_ = p.steps;
+    if (p.phase == "shearing" && p.max_shear_displacement > 0.0) {
+      if (phase_ != p.phase) {
+        shear_start_ = now;
+        shear_start_delta_ = p.shear_displacement;
+      }
+      const double frac = p.shear_displacement / p.max_shear_displacement;
+      const double done = p.shear_displacement - shear_start_delta_;
+      const double spent = std::chrono::duration<double>(now - shear_start_).count();
+      const double eta = done > 0.0 ? spent * (p.max_shear_displacement - p.shear_displacement) / done : -1.0;
+      const int width = 30;
+      const int filled = std::clamp(static_cast<int>(frac * width), 0, width);
+      std::fprintf(stderr, "\r  shearing [%s%s] δ = %.4f / %.3f m  %.3g steps/s  breaks %llu  ETA %s   ",
+                   std::string(static_cast<std::size_t>(filled), '#').c_str(),
+                   std::string(static_cast<std::size_t>(width - filled), '.').c_str(), p.shear_displacement,
+                   p.max_shear_displacement, rate, static_cast<unsigned long long>(p.breakage_events),
+                   format_duration(eta).c_str());
+    } else {
+      std::fprintf(stderr, "\r  %-13s t = %7.3f s  φ = %.4f  %.3g steps/s  elapsed %s          ", p.phase.c_str(),
+                   p.time, p.porosity, rate, format_duration(seconds_since(start_)).c_str());
+    }
+    phase_ = p.phase;
+    drawn_ = true;
+    return true;
+  }
+  // Wall time per metre of δ over the shearing seen so far (0 when less than two samples).
+  double shear_seconds_per_metre() const {
+    const double d = last_delta_ - first_delta_;
+    return d > 0.0 ? std::chrono::duration<double>(last_shear_ - first_shear_).count() / d : 0.0;
+  }
+  double shear_particle_steps_per_second() const {
+    const double s = std::chrono::duration<double>(last_shear_ - first_shear_).count();
+    return s > 0.0 ? shear_particle_steps_ / s : 0.0;
+  }
+  ~ProgressBar() {
+    if (drawn_) std::fprintf(stderr, "\n");
+  }
+
+ private:
+  bool tty_;
+  Clock::time_point start_, last_, shear_start_;
+  bool shear_seen_ = false;
+  Clock::time_point first_shear_, last_shear_;
+  double first_delta_ = 0.0, last_delta_ = 0.0;
+  std::uint64_t first_steps_ = 0, last_steps_seen_ = 0;
+  double shear_particle_steps_ = 0.0;
+  double shear_start_delta_ = 0.0;
+  std::uint64_t last_steps_ = 0;
+  std::string phase_;
+  bool drawn_ = false;
+};
+
+std::string utc_now() {
+  const std::time_t t = std::time(nullptr);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
+}
+
+std::string host_name() {
+  char buf[256] = {};
+  if (gethostname(buf, sizeof buf - 1) != 0) return "unknown";
+  return buf;
+}
+
+void apply_threads(ShearRunParams& p, int threads) {
+  if (threads <= 0) return;
+  require_range("--threads", threads, "threads", 1, 256);
+  p.engine.threads = threads;
+  p.packing.engine.threads = threads;
+}
+
+void print_packing(const Packing& k, double wall) {
+  fmt::print("packing: {} blocks ({} x {} x {} mm, {}), L x H = {} x {} m, seed {}\n", k.particles.size(),
+             k.params.block.width * 1e3, k.params.block.height * 1e3, k.params.block.thickness * 1e3,
+             k.params.size_class, k.params.box_length, k.params.box_height, k.params.seed);
+  fmt::print("  porosity             {:.4f} (target {:.4f} ± {:.4f}: {}); after deposition {:.4f}\n", k.porosity,
+             k.params.target_porosity, k.params.porosity_tolerance, k.reached_target ? "reached" : "NOT reached",
+             k.porosity_after_deposition);
+  fmt::print("  surface height       {:.4f} m\n", k.surface_height);
+  fmt::print("  simulated            deposition {:.3f} s, vibration {:.3f} s, settling {:.3f} s ({} steps)\n",
+             k.deposition_time, k.vibration_time, k.settle_time, k.steps);
+  fmt::print("  wall time            {:.2f} s, {:.3g} particle-steps/s\n", wall,
+             static_cast<double>(k.particle_steps) / std::max(wall, 1e-9));
+  if (!k.reached_target)
+    fmt::print(stderr,
+               "rubble-sim: warning: the packing's porosity {:.4f} is outside target {:.4f} ± {:.4f} "
+               "(the preparation cannot make this bed looser or the vibration time limit passed); "
+               "the achieved value is recorded\n",
+               k.porosity, k.params.target_porosity, k.params.porosity_tolerance);
+}
+
+int cmd_pack(const std::string& file, const std::string& out, int threads) {
+  ShearRunParams p = load_run_file(file);
+  apply_threads(p, threads);
+  const auto t0 = Clock::now();
+  Packing k;
+  {
+    ProgressBar bar;
+    k = make_packing(p.packing, std::ref(bar));
+  }
+  const double wall = seconds_since(t0);
+  write_packing(out, k, to_canonical_json(k.params));
+  print_packing(k, wall);
+  fmt::print("  written              {}\n", out);
+  return 0;
+}
+
+void print_summary(const ShearRunSummary& s, const std::string& preset, double wall, double rate) {
+  fmt::print("  preset               {}\n", preset);
+  fmt::print("  window δ_w           {} m ({} samples)\n", s.window.window, s.window.sample_count);
+  fmt::print("  mean shear force S̄   {:.3f} N\n", s.window.mean_shear_force);
+  fmt::print("  max shear force Sᵐ   {:.3f} N\n", s.window.max_shear_force);
+  fmt::print("  mean resistance τ̄_R  {:.1f} Pa\n", s.window.mean_shear_resistance);
+  fmt::print("  max strength τ_Rᵐ    {:.1f} Pa\n", s.window.max_shear_strength);
+  fmt::print("  breakage events      {} (particles {} -> {})\n", s.breakage_events, s.initial_particles,
+             s.final_particles);
+  fmt::print("  dilation             {:.3e} m (lid at {:.4f} m after consolidation)\n", s.dilation,
+             s.lid_height_consolidated);
+  fmt::print("  time step            {:.3e} s (critical {:.3e} s)\n", s.time_step, s.critical_time_step);
+  fmt::print("  steps                {} ({} particle-steps)\n", s.steps, s.particle_steps);
+  if (wall > 0.0) fmt::print("  wall time            {:.2f} s, {:.3g} particle-steps/s\n", wall, rate);
+}
+
+int cmd_shear(const std::string& file, const std::string& out, const std::string& packing_file,
+              const std::string& preset_name, int threads) {
+  ShearRunParams p = load_run_file(file, preset_name);
+  apply_threads(p, threads);
+  const auto t0 = Clock::now();
+  const std::string started = utc_now();
+  Packing k;
+  if (!packing_file.empty()) {
+    std::string json;
+    k = read_packing(packing_file, &json);
+    k.params = packing_params_from_json(json);
+    k.params.engine.threads = p.packing.engine.threads;
+  }
+  ShearRunResult r;
+  double per_metre = 0.0, shear_rate = 0.0;
+  {
+    ProgressBar bar;
+    if (packing_file.empty()) k = make_packing(p.packing, std::ref(bar));
+    r = run_shear_test(k, p, std::ref(bar));
+    per_metre = bar.shear_seconds_per_metre();
+    shear_rate = bar.shear_particle_steps_per_second();
+  }
+  const double wall = seconds_since(t0);
+  RunMeta meta;
+  meta.parameters_json = to_canonical_json(p);
+  meta.fidelity_json = to_canonical_json(p.fidelity);
+  meta.host = host_name();
+  meta.started = started;
+  meta.wall_time = wall;
+  meta.particle_steps_per_second = static_cast<double>(r.summary.particle_steps + k.particle_steps) / std::max(wall, 1e-9);
+  meta.threads = p.engine.threads;
+  write_run(out, r, meta);
+  fmt::print("shear test: {} blocks ({}), L = {} m, P = {} Pa, c = {} Pa, seed {}\n", k.particles.size(),
+             p.packing.size_class, p.packing.box_length, p.confining_pressure, p.breakage.internal_cohesion,
+             p.packing.seed);
+  fmt::print("  packing porosity     {:.4f}{}\n", k.porosity, packing_file.empty() ? "" : " (from " + packing_file + ")");
+  print_summary(r.summary, p.fidelity.preset, wall, meta.particle_steps_per_second);
+  if (per_metre > 0.0)
+    fmt::print("  shearing             {:.2f} s per cm of δ, {:.3g} particle-steps/s; δ_max = 0.4 m would take {}\n",
+               per_metre * 0.01, shear_rate, format_duration(per_metre * 0.4));
+  fmt::print("  written              {}\n", out);
+  return 0;
+}
+
+int cmd_summary(const std::string& file, bool json) {
+  const StoredRunSummary st = read_run_summary(file);
+  const ShearRunSummary& s = st.summary;
+  if (json) {
+    nlohmann::json j;
+    j["file"] = file;
+    j["preset"] = st.preset;
+    j["engine_version"] = st.engine_version;
+    j["git_revision"] = st.git_revision;
+    j["wall_time"] = st.wall_time;
+    j["particle_steps_per_second"] = st.particle_steps_per_second;
+    j["samples"] = st.samples;
+    j["snapshots"] = st.snapshots;
+    j["window"] = s.window.window;
+    j["sample_count"] = s.window.sample_count;
+    j["mean_shear_force"] = s.window.mean_shear_force;
+    j["max_shear_force"] = s.window.max_shear_force;
+    j["mean_shear_resistance"] = s.window.mean_shear_resistance;
+    j["max_shear_strength"] = s.window.max_shear_strength;
+    j["breakage_events"] = s.breakage_events;
+    j["initial_particles"] = s.initial_particles;
+    j["final_particles"] = s.final_particles;
+    j["porosity"] = s.porosity;
+    j["lid_height_consolidated"] = s.lid_height_consolidated;
+    j["dilation"] = s.dilation;
+    j["time_step"] = s.time_step;
+    j["critical_time_step"] = s.critical_time_step;
+    j["consolidation_time"] = s.consolidation_time;
+    j["steps"] = s.steps;
+    j["particle_steps"] = s.particle_steps;
+    j["parameters"] = nlohmann::json::parse(st.parameters_json);
+    fmt::print("{}\n", j.dump(2));
+    return 0;
+  }
+  fmt::print("run file {} (rubble {}, {})\n", file, st.engine_version, st.git_revision);
+  fmt::print("  samples              {}, snapshots {}\n", st.samples, st.snapshots);
+  print_summary(s, st.preset, st.wall_time, st.particle_steps_per_second);
+  return 0;
+}
+
+int cmd_presets() {
+  for (const std::string& name : preset_names()) {
+    const Fidelity f = preset(name);
+    fmt::print("{:<8} dt {:.2e} s{}  rate {} m/s  check every {} steps  mesh w*{}  sample {} m  δ_max {} m\n", name,
+               f.time_step, f.time_step_fraction > 0 ? fmt::format(" (fraction {})", f.time_step_fraction) : "",
+               f.shear_rate, f.breakage_check_interval, f.mesh_spacing, f.sample_interval, f.max_shear_displacement);
+  }
+  return 0;
+}
+
 int run_settle(int blocks, const std::string& size, std::uint64_t seed, int threads, double sim_time,
                double length) {
-  using namespace rubble;
   BlockSpec block;
   if (size == "large") {
     block.width = 0.060;
@@ -48,19 +327,19 @@ int run_settle(int blocks, const std::string& size, std::uint64_t seed, int thre
   }
   const double weight = world.total_mass() * 9.81;
   const auto steps = static_cast<std::uint64_t>(sim_time / params.time_step + 0.5);
-  const auto t0 = std::chrono::steady_clock::now();
-  // Progress on a terminal only; quiet when piped or in CI.
+  const auto t0 = Clock::now();
   const bool tty = isatty(STDERR_FILENO) != 0;
   const std::uint64_t report = std::max<std::uint64_t>(1, steps / 50);
   for (std::uint64_t s = 0; s < steps; s += report) {
     world.run(std::min(report, steps - s));
+    if (g_interrupted.load()) throw Error(ErrorCode::cancelled, "interrupted");
     if (tty) {
       std::fprintf(stderr, "\r  t = %.3f / %.3f s   KE = %.3e J   ", world.time(), sim_time,
                    world.kinetic_energy());
     }
   }
   if (tty) std::fprintf(stderr, "\n");
-  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double wall = seconds_since(t0);
   const auto& floor = world.boundary(0);
   double top = 0.0;
   for (const auto& s : world.world_shapes()) top = std::max(top, bounding_box(s).hi.y());
@@ -81,30 +360,73 @@ int run_settle(int blocks, const std::string& size, std::uint64_t seed, int thre
   return 0;
 }
 
+int exit_status(ErrorCode code) {
+  switch (code) {
+    case ErrorCode::invalid_input:
+    case ErrorCode::degenerate_geometry: return 2;
+    case ErrorCode::io: return 3;
+    case ErrorCode::numerical_blowup: return 4;
+    case ErrorCode::cancelled: return 130;
+  }
+  return 1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"rubble-sim: run one DEM scene locally"};
+  CLI::App app{"rubble-sim: run one DEM scene locally (see README.md and docs/parameters.md)"};
   app.require_subcommand(1);
+
+  std::string file, out, packing_file, preset_name;
+  int threads = 0;
+  bool json = false;
+  CLI::App* pack = app.add_subcommand("pack", "make the packing a run file describes and save it (HDF5)");
+  pack->add_option("RUN.toml", file, "run parameter file")->required();
+  pack->add_option("-o,--output", out, "packing file to write (.h5)")->required();
+  pack->add_option("--threads", threads, "threads of one step (results do not depend on it)");
+
+  CLI::App* shear = app.add_subcommand("shear", "run one direct shear test and save it (HDF5, XDMF)");
+  shear->add_option("RUN.toml", file, "run parameter file")->required();
+  shear->add_option("-o,--output", out, "run file to write (.h5)")->required();
+  shear->add_option("--packing", packing_file, "start from this saved packing instead of making one");
+  shear->add_option("--preset", preset_name, "fidelity preset, replacing the file's [fidelity] table");
+  shear->add_option("--threads", threads, "threads of one step (results do not depend on it)");
+
+  CLI::App* summary = app.add_subcommand("summary", "print the summary of a run file");
+  summary->add_option("RUN.h5", file, "run file")->required();
+  summary->add_flag("--json", json, "print JSON");
+
+  CLI::App* presets = app.add_subcommand("presets", "list the fidelity presets");
+
   int blocks = 60;
   std::string size = "small";
   std::uint64_t seed = 1;
-  int threads = 1;
+  int settle_threads = 1;
   double sim_time = 0.5;
   double length = 0.3;
   CLI::App* settle = app.add_subcommand("settle", "drop a bed of blocks into a box and let it settle");
   settle->add_option("--blocks", blocks, "number of blocks")->capture_default_str();
   settle->add_option("--size", size, "block size class: small (30x20 mm) or large (60x40 mm)")->capture_default_str();
   settle->add_option("--seed", seed, "random seed of the placement")->capture_default_str();
-  settle->add_option("--threads", threads, "threads of one step")->capture_default_str();
+  settle->add_option("--threads", settle_threads, "threads of one step")->capture_default_str();
   settle->add_option("--time", sim_time, "simulated time, s")->capture_default_str();
   settle->add_option("--length", length, "box length, m")->capture_default_str();
   CLI11_PARSE(app, argc, argv);
+
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGTERM, on_signal);
   try {
-    if (*settle) return run_settle(blocks, size, seed, threads, sim_time, length);
+    if (*pack) return cmd_pack(file, out, threads);
+    if (*shear) return cmd_shear(file, out, packing_file, preset_name, threads);
+    if (*summary) return cmd_summary(file, json);
+    if (*presets) return cmd_presets();
+    if (*settle) return run_settle(blocks, size, seed, settle_threads, sim_time, length);
   } catch (const rubble::Error& e) {
     fmt::print(stderr, "rubble-sim: {}: {}\n", rubble::to_string(e.code()), e.what());
-    return 2;
+    return exit_status(e.code());
+  } catch (const std::exception& e) {
+    fmt::print(stderr, "rubble-sim: error: {}\n", e.what());
+    return 1;
   }
   return 0;
 }

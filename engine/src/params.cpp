@@ -12,9 +12,11 @@ namespace rubble {
 void require_range(const std::string& field, double value, const std::string& unit, double lo,
                    double hi) {
   if (!(value >= lo && value <= hi)) {
+    // Dimensionless quantities carry the unit "1", which reads badly after a number.
+    const std::string u = unit == "1" ? std::string("(dimensionless)") : unit;
     throw Error(ErrorCode::invalid_input,
-                fmt::format("{} = {} {} is outside the allowed range [{}, {}] {}", field, value,
-                            unit, lo, hi, unit));
+                fmt::format("{} = {} {} is outside the allowed range [{}, {}]{}", field, value,
+                            u, lo, hi, unit == "1" ? "" : " " + unit));
   }
 }
 

@@ -1,0 +1,63 @@
+#pragma once
+// HDF5 files of packings and runs, and XDMF beside them for ParaView. The layout is documented
+// in docs/hdf5-layout.md and is readable with h5py or MATLAB without this project's code.
+//
+// Packing file:
+//   /meta        attributes: format = "rubble-packing", format_version, engine_version,
+//                git_revision, parameters (canonical JSON of PackingParams), seed, porosity, ...
+//   /particles/  vertex_offset (uint32, n+1), vertices (double, m x 2, m), velocity (n x 2, m/s),
+//                angular_velocity (n, rad/s)
+//
+// Run file:
+//   /meta        attributes: format = "rubble-run", format_version, parameters (canonical JSON of
+//                ShearRunParams), fidelity (canonical JSON), preset, seed, engine_version,
+//                git_revision, host, wall_time (s), particle_steps_per_second, threads, started
+//   /series/     one dataset per ShearSeries member, each with a `unit` attribute
+//   /breakage/   one dataset per BreakageEvent member (columns), each with a `unit` attribute
+//   /summary     attributes: the window statistics, counts, work counters
+//   /snapshots/NNNNNN/  optional particle states (vertices, offsets, position, velocity,
+//                generation, id, mean_stress) with attributes shear_displacement and time
+// and, when there are snapshots, FILE.xdmf beside FILE.h5 (a temporal collection of polygon
+// grids referring to the datasets in the .h5).
+//
+// Writes go to a temporary name in the same directory and are renamed into place, so a failed
+// run leaves no partial file. Errors throw Error(io) naming the file and the object.
+#include <string>
+
+#include "rubble/shear_box.hpp"
+
+namespace rubble {
+
+void write_packing(const std::string& path, const Packing& packing, const std::string& parameters_json);
+// Reads the particles and measured values; `parameters_json` receives /meta's parameters
+// attribute (convert with packing_params_from_json). Bit-exact doubles.
+Packing read_packing(const std::string& path, std::string* parameters_json);
+
+struct RunMeta {
+  std::string parameters_json;      // canonical JSON of ShearRunParams
+  std::string fidelity_json;        // canonical JSON of the resolved Fidelity
+  std::string host;
+  std::string started;              // ISO 8601 UTC
+  double wall_time = 0.0;           // s
+  double particle_steps_per_second = 0.0;
+  int threads = 1;
+};
+// Writes FILE.h5 and, when the result has snapshots, FILE.xdmf (same stem) beside it.
+void write_run(const std::string& path, const ShearRunResult& result, const RunMeta& meta);
+
+// What `rubble-sim summary` prints, read back from a run file.
+struct StoredRunSummary {
+  std::string parameters_json;
+  std::string fidelity_json;
+  std::string preset;
+  std::string engine_version;
+  std::string git_revision;
+  double wall_time = 0.0;
+  double particle_steps_per_second = 0.0;
+  ShearRunSummary summary;
+  std::size_t samples = 0;
+  std::size_t snapshots = 0;
+};
+StoredRunSummary read_run_summary(const std::string& path);
+
+}  // namespace rubble

@@ -1,0 +1,235 @@
+#pragma once
+// The direct shear box experiment (SPEC.md section 5): packing, confinement, shearing and the
+// δ-sampled measurements. Pure computation: no files, no clock, no environment. The local
+// runner and the worker write what this produces (rubble/h5io.hpp).
+//
+//   PackingParams --make_packing--> Packing            (deposition, vibration, settling)
+//   Packing + ShearRunParams --run_shear_test--> ShearRunResult
+//                                   (lid placed, consolidation, shearing to δ_max, sampling)
+//
+// Geometry (x along the box, y up, z through the thickness; pseudo-2D, particles as thick as
+// the box, the front and back faces implicit):
+//
+//        upper-left wall                                   upper-right wall
+//          |#|  lid ======================================   |#|
+//          |#|                                               |#|      upper half, moves +x
+//   ...====|#|  <- upper flange (under the upper half, covers 0 <= x <= δ of the lower half)
+//   -------+ +----------------------- y = H/2 ---------------+ +====... <- lower flange
+//          |#|                                               |#|      (beyond x = L, carries
+//          |#|                                               |#|       the upper overhang)
+//          |#|###############  floor  y = 0  ################|#|      lower half, fixed
+//        x = 0                                             x = L
+#include <cstdint>
+#include <functional>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "rubble/analysis.hpp"
+#include "rubble/bed.hpp"
+#include "rubble/breakage.hpp"
+#include "rubble/params.hpp"
+#include "rubble/world.hpp"
+
+namespace rubble {
+
+// ---- Packing (SPEC.md section 5, specimen preparation) ------------------------------------
+struct PackingParams {
+  std::string size_class = "small";   // label of the block size ("small", "large", "custom")
+  BlockSpec block;                    // w x h x t of one block, m (t = box thickness)
+  double box_length = 0.6;            // L, m
+  double box_height = 0.4;            // H, m
+  std::uint64_t seed = 1;             // packing seed
+  double target_porosity = 0.35;      // φ, 1
+  double porosity_tolerance = 0.01;   // vibration stops once φ <= target + tolerance, 1
+  // Preparation controls the density, as is usual in granular DEM: blocks rained in slowly
+  // (a non-physical drag on their velocity) under a raised contact friction build a loose bed
+  // (φ ≈ 0.36-0.39 here), which gentle vibration then compacts to the target. Deposited at
+  // μ_c = 0.3 without drag, a bed of rectangles is already denser (φ ≈ 0.25) than φ = 0.35.
+  double deposition_friction = 1.0;   // μ_c during the whole preparation, 1
+  double deposition_damping = 10.0;   // drag rate on particle velocities while depositing, 1/s
+  double vibration_amplitude = 0.001; // horizontal wall oscillation amplitude, m
+  double vibration_frequency = 10.0;  // Hz
+  double vibration_burst = 0.1;       // s of vibration between porosity measurements
+  double vibration_time_limit = 6.0;  // s of vibration at most
+  double deposition_time_limit = 3.0; // s
+  double settle_time_limit = 2.0;     // s for each settling phase
+  double settle_kinetic_energy = 1.0e-6;  // settled when KE per particle below this, J
+  // Material and time step of the packing simulation (SPEC.md section 7 defaults); the run's
+  // own material may differ (material study) and starts from this arrangement.
+  EngineParams engine;
+
+  // n = round((1 − φ) L H t / V_block).
+  int block_count() const;
+};
+
+// Throws Error(invalid_input) naming the field, value, unit and allowed range.
+void validate(const PackingParams& p);
+
+struct PackedParticle {
+  std::vector<Vec2> vertices;  // world frame, counter-clockwise, m
+  Vec2 velocity{0.0, 0.0};     // m/s
+  double angular_velocity = 0.0;  // rad/s
+};
+
+struct Packing {
+  PackingParams params;
+  std::vector<PackedParticle> particles;
+  // Measured.
+  double porosity = 0.0;             // φ achieved (SPEC.md definition), 1
+  double surface_height = 0.0;       // h_s, m
+  double porosity_after_deposition = 0.0;  // 1
+  double deposition_time = 0.0;      // s simulated
+  double vibration_time = 0.0;       // s simulated
+  double settle_time = 0.0;          // s simulated
+  bool reached_target = false;       // |φ − target| <= tolerance at the end
+  std::uint64_t steps = 0;
+  std::uint64_t particle_steps = 0;
+};
+
+// Porosity φ = 1 − V_solid / (L h_s t), h_s the mean over bins of width `bin_width` along
+// [0, L] of the highest particle point in each bin (an empty bin counts as 0). Only particles
+// whose centroid lies below `y_limit` count (the lid is not a particle; nothing is excluded by
+// default).
+struct PorosityMeasurement {
+  double porosity = 0.0;
+  double surface_height = 0.0;   // h_s, m
+  double solid_volume = 0.0;     // m^3
+};
+PorosityMeasurement measure_porosity(const PrismWorld& world, double box_length, double thickness,
+                                     double bin_width);
+
+// Called during long phases; returns false to cancel (the phase throws Error(cancelled)).
+struct Progress {
+  std::string phase;           // "deposition", "vibration", "settling", "consolidation", "shearing"
+  double time = 0.0;           // simulated time, s
+  double shear_displacement = 0.0;  // δ, m (shearing)
+  double max_shear_displacement = 0.0;  // δ_max, m (shearing)
+  double porosity = 0.0;       // latest measurement (packing)
+  std::uint64_t steps = 0;
+  std::uint64_t particles = 0;
+  std::uint64_t breakage_events = 0;
+};
+using ProgressCallback = std::function<bool(const Progress&)>;
+
+// Deterministic in (params, seed): same inputs give the same packing bit for bit, for any
+// thread count.
+Packing make_packing(const PackingParams& params, const ProgressCallback& progress = {});
+
+// ---- Fidelity (SPEC.md section 9): the knobs a user trades for speed ----------------------
+struct Fidelity {
+  std::string preset = "paper";         // name of the preset the values came from
+  std::string mode = "prism";           // geometric mode: prism (pseudo-2D); polyhedron later
+  double time_step = 5.0e-6;            // Δt, s; used when time_step_fraction is 0
+  double time_step_fraction = 0.0;      // Δt as a fraction of the critical step (0: off), 1
+  double shear_rate = 0.02;             // δ̇, m/s
+  int breakage_check_interval = 1;      // steps between breakage checks
+  double mesh_spacing = 1.0 / 20.0;     // boundary mesh spacing of the check, fraction of w
+  double sample_interval = 1.0e-3;      // δ interval of one sample, m
+  double max_shear_displacement = 0.4;  // δ_max, m
+};
+void validate(const Fidelity& f);
+
+// ---- One shear test ------------------------------------------------------------------------
+enum class LoadMode : std::uint8_t { area, constant };  // N = P A(δ)  or  N = P L t
+
+struct ShearRunParams {
+  PackingParams packing;                // which packing (and how it is made)
+  // Run material: density, E, σ_p, ζ, κ, μ_c of the shear test; the time step comes from
+  // `fidelity`, threads from here.
+  EngineParams engine;
+  BreakageParams breakage{.internal_cohesion = std::numeric_limits<double>::infinity()};  // c = ∞: off
+  double confining_pressure = 5.75e3;   // P, Pa
+  LoadMode load_mode = LoadMode::area;
+  double lid_mass = 1.0;                // kg
+  double lid_thickness = 0.02;          // m (y extent of the plate)
+  double analysis_window = default_analysis_window;  // δ_w, m
+  double consolidation_time_limit = 2.0;  // s
+  double consolidation_min_time = 0.05;   // s
+  double lid_rest_velocity = 1.0e-4;      // consolidated once |v_lid| below this, m/s
+  double snapshot_interval = 0.0;         // δ between particle snapshots, m (0: none)
+  Fidelity fidelity;
+};
+void validate(const ShearRunParams& p);
+
+// δ-sampled series, one entry per sample; each value the mean over its δ interval unless said.
+struct ShearSeries {
+  std::vector<double> shear_displacement;  // δ at the interval's end, m
+  std::vector<double> time;                // s at the interval's end
+  std::vector<double> shear_force;         // S, N (x force of the particles on the upper
+                                           // half: end walls, flange and lid; resisting +)
+  std::vector<double> shear_area;          // A(δ) = (L − δ) t at the interval's end, m^2
+  std::vector<double> shear_stress;        // τ_R = S / A, Pa
+  std::vector<double> normal_load;         // N applied on the lid, N
+  std::vector<double> lid_height;          // y of the lid's bottom face centre, m
+  std::vector<double> lid_rotation;        // rad, counter-clockwise
+  std::vector<double> floor_force;         // downward force of the particles on the floor, N
+  std::vector<double> kinetic_energy;      // J
+  std::vector<double> max_overlap;         // largest V/A_c in the interval (maximum), m
+  std::vector<std::uint64_t> particle_count;   // at the interval's end
+  std::vector<std::uint64_t> breakage_count;   // cumulative events at the interval's end
+  std::size_t size() const noexcept { return shear_displacement.size(); }
+};
+
+// A particle state for ParaView: outlines, velocity, generation, stress measure.
+struct ParticleSnapshot {
+  double shear_displacement = 0.0;  // m
+  double time = 0.0;                // s
+  std::vector<std::uint64_t> id;
+  std::vector<int> generation;
+  std::vector<Vec2> position;       // centroid, m
+  std::vector<Vec2> velocity;       // m/s
+  std::vector<double> angular_velocity;  // rad/s
+  // Mean stress of each particle, p = −trace(σ̄)/2 with σ̄ = (1/A) Σ_c x_c ⊗ f_c (Love–Weber
+  // over its contacts, compression positive), Pa.
+  std::vector<double> mean_stress;
+  std::vector<std::uint32_t> vertex_offset;  // particle k's vertices are [offset[k], offset[k+1])
+  std::vector<Vec2> vertices;       // world frame, m
+  std::vector<Vec2> boundary_vertices;        // walls, flanges, lid outlines, m
+  std::vector<std::uint32_t> boundary_offset;
+};
+
+struct ShearRunSummary {
+  WindowStats window;                // S̄, Sᵐ, τ̄_R, τ_Rᵐ over [0, δ_w]
+  std::uint64_t breakage_events = 0;
+  std::uint64_t initial_particles = 0;
+  std::uint64_t final_particles = 0;
+  double porosity = 0.0;             // of the packing
+  double lid_height_consolidated = 0.0;  // m, at δ = 0
+  double dilation = 0.0;             // lid height at δ_max minus at δ = 0, m
+  double time_step = 0.0;            // Δt used, s
+  double critical_time_step = 0.0;   // at the start of shearing, s
+  double consolidation_time = 0.0;   // s simulated
+  std::uint64_t steps = 0;           // consolidation + shearing
+  std::uint64_t particle_steps = 0;
+  EngineCounters engine;             // work counters of the run
+  BreakageCounters breakage;
+};
+
+struct ShearRunResult {
+  ShearRunParams params;
+  ShearSeries series;
+  std::vector<BreakageEvent<PrismMode>> events;
+  std::vector<ParticleSnapshot> snapshots;
+  ShearRunSummary summary;
+};
+
+// Runs one shear test from a packing made with params.packing (checked: a packing made with
+// other parameters is refused with a message naming the first differing field).
+ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& params,
+                              const ProgressCallback& progress = {});
+
+// The box as boundaries of a World: shared by packing and shearing so both see the same box.
+struct ShearBoxWalls {
+  std::uint32_t floor = 0, lower_left = 0, lower_right = 0, lower_flange = 0;
+  std::uint32_t upper_left = 0, upper_right = 0, upper_flange = 0;
+  double top = 0.0;  // y of the walls' top, m
+};
+// All walls driven (zero velocity) so that packing can vibrate them; δ_max sets flange length.
+ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top,
+                            double flange_length);
+
+// First differing packing parameter as "field: a vs b", or empty when they match.
+std::string packing_difference(const PackingParams& a, const PackingParams& b);
+
+}  // namespace rubble

@@ -1,0 +1,174 @@
+#!/usr/bin/python3
+"""End to end through the runner: make a packing, shear it with snapshots, read both files back
+as a user would (h5py, and VTK's XDMF readers for the .xdmf), and compare `rubble-sim summary
+--json` with the file's /summary.
+
+    /usr/bin/python3 tests/python/test_run_file.py --sim build/rubble-sim [--keep DIR] [--no-vtk]
+"""
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import check_run_file  # noqa: E402
+
+RUN_TOML = """\
+[particles]
+size = "large"
+[breakage]
+cohesion = 100e3
+[fidelity]
+preset = "smoke"
+[output]
+snapshot_interval = 0.01
+"""
+
+# The window statistics and counts that `summary --json` must report; other /summary
+# attributes are compared when it reports them.
+REQUIRED_IN_JSON = ("window", "sample_count", "mean_shear_force", "max_shear_force",
+                    "mean_shear_resistance", "max_shear_strength", "breakage_events",
+                    "initial_particles", "final_particles")
+
+
+class Failure(Exception):
+    pass
+
+
+def run(sim, args, cwd, timeout=540):
+    command = [sim] + args
+    p = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    if p.returncode != 0:
+        raise Failure(f"`{' '.join(command)}` exited {p.returncode}\n--- stdout\n{p.stdout[-3000:]}\n"
+                      f"--- stderr\n{p.stderr[-3000:]}")
+    return p
+
+
+def leaves(value, path=()):
+    """(path, number) for every number of a nested JSON object."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from leaves(v, path + (k,))
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        yield path, value
+
+
+def find_in_json(report, name):
+    """The value the JSON gives for a /summary attribute: a key path whose joined form ends in
+    `name` ("engine_steps" matches engine.steps or engine_steps), the shortest prefix winning so
+    that a top-level "steps" is not confused with engine.steps. None when absent."""
+    best = None
+    for path, value in leaves(report):
+        if path and path[0] == "parameters":
+            continue
+        for cut in range(len(path)):
+            if "_".join(path[cut:]) == name:
+                if best is None or cut < best[0]:
+                    best = (cut, value)
+                break
+    return None if best is None else best[1]
+
+
+def same_number(a, b):
+    if isinstance(a, int) and isinstance(b, int):
+        return a == b
+    return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
+
+
+def check_summary_json(report, result):
+    failures = []
+    summary = result["summary"]
+    for name, value in summary.items():
+        reported = find_in_json(report, name)
+        if reported is None:
+            if name in REQUIRED_IN_JSON:
+                failures.append(f"summary --json does not report {name}")
+            continue
+        if not same_number(reported, value):
+            failures.append(f"summary --json {name} = {reported} but /summary {name} = {value}")
+    for name, expected in (("samples", result["samples"]), ("snapshots", len(result["snapshots"]))):
+        if name in report and report[name] != expected:
+            failures.append(f"summary --json {name} = {report[name]} but the file has {expected}")
+    if "preset" in report and report["preset"] != result["meta"].get("preset"):
+        failures.append(f"summary --json preset = {report['preset']!r} "
+                        f"but /meta preset = {result['meta'].get('preset')!r}")
+    if failures:
+        raise Failure("\n".join(failures))
+
+
+def check_packing(path):
+    meta = check_run_file.check_packing_file(path)
+    if meta["particle_count"] != meta["particle_rows"]:
+        raise Failure(f"{path}: particle_count {meta['particle_count']} but vertex_offset has "
+                      f"{meta['particle_rows']} + 1 entries")
+    if abs(meta["porosity"] - meta["target_porosity"]) > 0.01:
+        raise Failure(f"{path}: porosity {meta['porosity']:.4f} is not within 0.01 of the target "
+                      f"{meta['target_porosity']:.4f}")
+    return meta
+
+
+def check_foreign_file_is_refused(sim, work):
+    """A valid HDF5 file that is not a rubble run: `summary` must fail and say which file."""
+    import h5py
+    path = os.path.join(work, "foreign.h5")
+    with h5py.File(path, "w") as f:
+        f.create_group("meta").attrs["format"] = "someone-else"
+    p = subprocess.run([sim, "summary", path, "--json"], capture_output=True, text=True, timeout=60)
+    if p.returncode == 0:
+        raise Failure(f"`summary {path}` succeeded on a file that is not a rubble run")
+    if "foreign.h5" not in p.stderr or "rubble-run" not in p.stderr:
+        raise Failure(f"`summary {path}` failed without naming the file and the format: {p.stderr.strip()}")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sim", required=True, help="path of rubble-sim")
+    parser.add_argument("--keep", help="work in this directory and keep the files")
+    parser.add_argument("--no-vtk", action="store_true", help="skip the VTK read of the XDMF")
+    args = parser.parse_args()
+    sim = os.path.abspath(args.sim)
+
+    with tempfile.TemporaryDirectory(prefix="rubble_run_file_") as tmp:
+        work = os.path.abspath(args.keep) if args.keep else tmp
+        os.makedirs(work, exist_ok=True)
+        with open(os.path.join(work, "run.toml"), "w") as f:
+            f.write(RUN_TOML)
+        try:
+            run(sim, ["pack", "run.toml", "-o", "packing.h5"], work)
+            packing = check_packing(os.path.join(work, "packing.h5"))
+            print(f"packing.h5: {packing['particle_count']} particles, porosity {packing['porosity']:.4f} "
+                  f"(target {packing['target_porosity']:.4f})")
+
+            run(sim, ["shear", "run.toml", "--packing", "packing.h5", "-o", "run.h5"], work)
+            leftovers = sorted(n for n in os.listdir(work) if n.endswith(".tmp"))
+            if leftovers:
+                raise Failure(f"temporary files left beside the outputs: {leftovers}")
+            result = check_run_file.check_run_file(os.path.join(work, "run.h5"), vtk=not args.no_vtk)
+            if not result["snapshots"]:
+                raise Failure("run.h5 has no snapshots although snapshot_interval = 0.01 m")
+            print(f"run.h5: {result['samples']} samples, {result['breakage_count']} breakage events, "
+                  f"{len(result['snapshots'])} snapshots; XDMF read by "
+                  f"{', '.join(result['xdmf_readers']) or 'no VTK reader (--no-vtk)'}")
+
+            p = run(sim, ["summary", "run.h5", "--json"], work)
+            try:
+                report = json.loads(p.stdout)
+            except ValueError as e:
+                raise Failure(f"summary --json did not print JSON ({e}):\n{p.stdout[:2000]}")
+            check_summary_json(report, result)
+            print("summary --json agrees with /summary")
+
+            check_foreign_file_is_refused(sim, work)
+            print("a foreign HDF5 file is refused with its name")
+        except (Failure, check_run_file.CheckError, subprocess.TimeoutExpired) as e:
+            print(f"FAILED: {e}", file=sys.stderr)
+            return 1
+    print("OK: run file end to end")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,392 @@
+// The direct shear box scene (SPEC.md section 5): porosity, packing, confinement, shearing.
+//
+// One packing of large blocks is made once for the suite and shared; the shear runs use fast
+// fidelity (δ_max of a few cm) so the whole file takes about a minute.
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include <gtest/gtest.h>
+
+#include "rubble/error.hpp"
+#include "rubble/shear_box.hpp"
+
+namespace {
+
+using namespace rubble;
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+PackingParams large_packing(std::uint64_t seed, double porosity = 0.30) {
+  PackingParams p;
+  p.size_class = "large";
+  p.block.width = 0.060;
+  p.block.height = 0.040;
+  p.seed = seed;
+  p.target_porosity = porosity;
+  return p;
+}
+
+// Fast fidelity for tests: the `smoke` knobs, written out so this file does not depend on the
+// preset file.
+Fidelity fast_fidelity(double max_delta = 0.03) {
+  Fidelity f;
+  f.preset = "test";
+  f.time_step = 1.5e-5;
+  f.shear_rate = 0.2;
+  f.breakage_check_interval = 10;
+  f.mesh_spacing = 0.2;
+  f.sample_interval = 0.002;
+  f.max_shear_displacement = max_delta;
+  return f;
+}
+
+template <class T>
+bool bitwise_equal(const std::vector<T>& a, const std::vector<T>& b) {
+  return a.size() == b.size() && (a.empty() || std::memcmp(a.data(), b.data(), a.size() * sizeof(T)) == 0);
+}
+
+bool same_particles(const Packing& a, const Packing& b) {
+  if (a.particles.size() != b.particles.size()) return false;
+  for (std::size_t i = 0; i < a.particles.size(); ++i) {
+    const auto& p = a.particles[i];
+    const auto& q = b.particles[i];
+    if (!bitwise_equal(p.vertices, q.vertices)) return false;
+    if (std::memcmp(&p.velocity, &q.velocity, sizeof p.velocity) != 0) return false;
+    if (std::memcmp(&p.angular_velocity, &q.angular_velocity, sizeof(double)) != 0) return false;
+  }
+  return true;
+}
+
+bool same_series(const ShearSeries& a, const ShearSeries& b) {
+  return bitwise_equal(a.shear_displacement, b.shear_displacement) && bitwise_equal(a.shear_force, b.shear_force) &&
+         bitwise_equal(a.lid_height, b.lid_height) && bitwise_equal(a.lid_rotation, b.lid_rotation) &&
+         bitwise_equal(a.floor_force, b.floor_force) && bitwise_equal(a.kinetic_energy, b.kinetic_energy) &&
+         bitwise_equal(a.particle_count, b.particle_count) && bitwise_equal(a.breakage_count, b.breakage_count);
+}
+
+double packing_weight(const Packing& k) {
+  double a = 0.0;
+  for (const auto& p : k.particles) a += area(ConvexPolygon(p.vertices.begin(), p.vertices.end()));
+  return a * k.params.block.thickness * k.params.engine.density * 9.81;
+}
+
+// ---- porosity, closed form -----------------------------------------------------------------
+
+TEST(Porosity, KnownArrangementGivesTheClosedFormValue) {
+  // Ten 60 x 40 mm blocks lying flat side by side fill a 0.6 m floor; one more stands upright
+  // (40 mm wide, 60 mm tall) on top in the fifth 60 mm bin. Bins of w = 60 mm: nine at 0.04 m,
+  // one at 0.10 m, so h_s = 0.046 m and φ = 1 − 11 · 0.0024 / (0.6 · 0.046) = 1 − 0.0264/0.0276.
+  EngineParams e;
+  PrismWorld world(e);
+  for (int k = 0; k < 10; ++k) world.add_particle(ConvexPolygon::box(0.06 * k, 0.0, 0.06 * (k + 1), 0.04), 0.04);
+  world.add_particle(ConvexPolygon::box(0.250, 0.04, 0.290, 0.10), 0.04);
+  const PorosityMeasurement m = measure_porosity(world, 0.6, 0.04, 0.06);
+  EXPECT_NEAR(m.surface_height, 0.046, 1e-12);
+  EXPECT_NEAR(m.solid_volume, 11 * 0.06 * 0.04 * 0.04, 1e-15);
+  EXPECT_NEAR(m.porosity, 1.0 - 0.0264 / 0.0276, 1e-12);
+
+  // A block tilted across two bins counts in both, at its highest point inside each strip:
+  // a 45° square of side a centred at x = 0.06 (the bin edge) peaks there at y0 + a/√2.
+  PrismWorld tilted(e);
+  const double a = 0.04;
+  tilted.add_particle(transformed(ConvexPolygon::rectangle(a, a), Vec2(0.06, 0.1), M_PI / 4), 0.04);
+  const PorosityMeasurement t = measure_porosity(tilted, 0.12, 0.04, 0.06);
+  EXPECT_NEAR(t.surface_height, 0.1 + a / std::sqrt(2.0), 1e-12);
+}
+
+TEST(Packing, BlockCountFollowsTheSpecFormula) {
+  PackingParams small;  // 30 x 20 mm in 0.6 x 0.4 m at φ = 0.35: 0.65 · 0.24 / 6e-4 = 260
+  small.target_porosity = 0.35;
+  EXPECT_EQ(small.block_count(), 260);
+  PackingParams large = large_packing(1, 0.35);
+  EXPECT_EQ(large.block_count(), 65);
+  large.box_length = 3.0;
+  EXPECT_EQ(large.block_count(), 325);
+}
+
+// ---- packing -------------------------------------------------------------------------------
+
+class ShearBox : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() { packing_ = new Packing(make_packing(large_packing(1))); }
+  static void TearDownTestSuite() {
+    delete packing_;
+    packing_ = nullptr;
+  }
+  static const Packing& packing() { return *packing_; }
+
+  static ShearRunParams run_params() {
+    ShearRunParams r;
+    r.packing = packing().params;
+    r.confining_pressure = 11.03e3;
+    r.fidelity = fast_fidelity();
+    r.analysis_window = r.fidelity.max_shear_displacement;
+    return r;
+  }
+
+  static inline Packing* packing_ = nullptr;
+};
+
+TEST_F(ShearBox, PackingReachesTheTargetPorosity) {
+  const Packing& k = packing();
+  EXPECT_EQ(k.particles.size(), static_cast<std::size_t>(k.params.block_count()));
+  EXPECT_NEAR(k.porosity, 0.30, 0.01);
+  EXPECT_TRUE(k.reached_target);
+  // Deposition alone left the bed looser: the vibration did the compaction.
+  EXPECT_GT(k.porosity_after_deposition, 0.31);
+  EXPECT_GT(k.vibration_time, 0.0);
+  // The recorded porosity is the SPEC measurement of the stored arrangement.
+  PrismWorld world(k.params.engine);
+  for (const auto& p : k.particles)
+    world.add_particle(ConvexPolygon(p.vertices.begin(), p.vertices.end()), k.params.block.thickness);
+  EXPECT_DOUBLE_EQ(measure_porosity(world, 0.6, 0.04, 0.06).porosity, k.porosity);
+  // Every block is inside the box, below the shear plane's double height.
+  for (const auto& p : k.particles)
+    for (const Vec2& v : p.vertices) {
+      EXPECT_GT(v.x(), -1e-3);
+      EXPECT_LT(v.x(), 0.6 + 1e-3);
+      EXPECT_GT(v.y(), -1e-3);
+      EXPECT_LT(v.y(), 0.6);
+    }
+}
+
+TEST_F(ShearBox, SameSeedGivesTheSamePackingOnAnyThreadCountOtherSeedsDiffer) {
+  PackingParams p = large_packing(1);
+  p.engine.threads = 2;
+  p.engine.parallel_min_items = 1;  // force the parallel paths even for 72 blocks
+  const Packing again = make_packing(p);
+  EXPECT_TRUE(same_particles(again, packing()));
+  EXPECT_EQ(again.porosity, packing().porosity);
+
+  const Packing other = make_packing(large_packing(2));
+  EXPECT_FALSE(same_particles(other, packing()));
+  EXPECT_NE(other.porosity, packing().porosity);
+  EXPECT_NEAR(other.porosity, 0.30, 0.01);
+}
+
+// ---- confinement ---------------------------------------------------------------------------
+
+TEST_F(ShearBox, UnderConfinementTheFloorCarriesTheLidLoadAndTheWeight) {
+  ShearRunParams r = run_params();
+  // Practically no shearing: 0.1 mm at 1 cm/s, sampled every 0.05 mm (5 ms each, at rest).
+  r.fidelity.shear_rate = 0.01;
+  r.fidelity.max_shear_displacement = 1.0e-4;
+  r.fidelity.sample_interval = 5.0e-5;
+  r.analysis_window = 1.0e-4;
+  r.consolidation_time_limit = 3.0;
+  // Frictionless end walls cannot hold any of the load up: the floor must carry all of it.
+  r.engine.friction_wall = 0.0;
+  const ShearRunResult res = run_shear_test(packing(), r);
+  const double weight = packing_weight(packing());
+  const double n = r.confining_pressure * 0.6 * 0.04;
+  ASSERT_EQ(res.series.size(), 2u);
+  for (std::size_t k = 0; k < res.series.size(); ++k) {
+    EXPECT_NEAR(res.series.floor_force[k], n + weight, 0.02 * (n + weight)) << "sample " << k;
+    EXPECT_NEAR(res.series.normal_load[k], r.confining_pressure * (0.6 - res.series.shear_displacement[k]) * 0.04,
+                1e-3 * n);
+  }
+  EXPECT_LT(res.series.kinetic_energy.back(), 1e-3);
+  EXPECT_GT(res.summary.lid_height_consolidated, 0.3);
+
+  // With wall friction (μ = 0.3) the end walls carry part of it (the silo effect) and never add
+  // to it: the floor sees less, but not much less in a box wider than it is tall.
+  r.engine.friction_wall = 0.3;
+  const ShearRunResult rough = run_shear_test(packing(), r);
+  for (double f : rough.series.floor_force) {
+    EXPECT_LT(f, (n + weight) * 1.005);
+    EXPECT_GT(f, (n + weight) * 0.85);
+  }
+}
+
+TEST_F(ShearBox, NormalLoadFollowsPressureTimesShearPlaneArea) {
+  ShearRunParams r = run_params();
+  const ShearRunResult area_mode = run_shear_test(packing(), r);
+  const auto& s = area_mode.series;
+  const double P = r.confining_pressure, t = 0.04, L = 0.6, dd = r.fidelity.sample_interval;
+  for (std::size_t k = 0; k < s.size(); ++k) {
+    // The interval mean of P (L − δ) t with δ growing linearly is its value at the midpoint.
+    const double mid = s.shear_displacement[k] - 0.5 * dd;
+    EXPECT_NEAR(s.normal_load[k], P * (L - mid) * t, 1e-3 * P * L * t) << "sample " << k;
+    EXPECT_NEAR(s.shear_area[k], (L - s.shear_displacement[k]) * t, 1e-15);
+    EXPECT_DOUBLE_EQ(s.shear_stress[k], s.shear_force[k] / s.shear_area[k]);
+  }
+  EXPECT_NEAR(s.shear_displacement.back(), 0.03, 0.5 * r.fidelity.shear_rate * r.fidelity.time_step);
+
+  r.load_mode = LoadMode::constant;
+  const ShearRunResult constant = run_shear_test(packing(), r);
+  for (double v : constant.series.normal_load) EXPECT_NEAR(v, P * L * t, 1e-9 * P * L * t);
+}
+
+// ---- shearing ------------------------------------------------------------------------------
+
+TEST_F(ShearBox, ShortShearRunWithoutBreakage) {
+  ShearRunParams r = run_params();
+  ASSERT_EQ(r.breakage.internal_cohesion, kInf);
+  const ShearRunResult res = run_shear_test(packing(), r);
+  const auto& w = res.summary.window;
+  const double P = r.confining_pressure;
+  EXPECT_EQ(res.series.size(), 15u);
+  EXPECT_GT(w.mean_shear_force, 0.0);
+  EXPECT_GE(w.max_shear_force, w.mean_shear_force);
+  EXPECT_GT(w.mean_shear_resistance, 0.2 * P);
+  EXPECT_LT(w.mean_shear_resistance, 5.0 * P);
+  EXPECT_GE(w.max_shear_strength, w.mean_shear_resistance);
+  // c = ∞: no breakage pass ran at all, nothing broke, the particle count is constant.
+  EXPECT_EQ(res.summary.breakage_events, 0u);
+  EXPECT_EQ(res.summary.breakage.passes, 0u);
+  EXPECT_EQ(res.summary.breakage.particle_checks, 0u);
+  for (auto c : res.series.particle_count) EXPECT_EQ(c, packing().particles.size());
+  // The numerics stayed sane.
+  // (plastic contacts at σ_p = 1 MPa let overlaps grow beyond the elastic depth; a tenth of h)
+  for (double ov : res.series.max_overlap) EXPECT_LT(ov, 0.1 * 0.04);
+  for (double ke : res.series.kinetic_energy) EXPECT_TRUE(std::isfinite(ke));
+}
+
+TEST_F(ShearBox, DenseSpecimenDilates) {
+  // A bed vibrated to φ = 0.30 is dense for rectangles: after a first settling under the moving
+  // upper half (a few mm over the first 2-3 cm here) shearing lifts the lid.
+  ShearRunParams r = run_params();
+  r.fidelity = fast_fidelity(0.1);
+  r.fidelity.sample_interval = 0.005;
+  r.analysis_window = 0.1;
+  const ShearRunResult res = run_shear_test(packing(), r);
+  EXPECT_GT(res.summary.dilation, 0.0);
+  EXPECT_GT(res.series.lid_height.back(), res.summary.lid_height_consolidated);
+}
+
+TEST_F(ShearBox, WeakParticlesBreakAndTheEventsAreRecorded) {
+  ShearRunParams r = run_params();
+  r.breakage.internal_cohesion = 50.0e3;
+  const ShearRunResult res = run_shear_test(packing(), r);
+  EXPECT_GT(res.summary.breakage_events, 0u);
+  EXPECT_EQ(res.summary.breakage_events, res.events.size());
+  EXPECT_EQ(res.summary.final_particles, packing().particles.size() + res.events.size());
+  EXPECT_EQ(res.series.breakage_count.back(), res.events.size());
+  EXPECT_GT(res.summary.breakage.passes, 0u);
+  for (std::size_t k = 1; k < res.series.size(); ++k)
+    EXPECT_GE(res.series.breakage_count[k], res.series.breakage_count[k - 1]);
+  for (const auto& e : res.events) {
+    EXPECT_GE(e.failure, 0.0);
+    EXPECT_GE(e.shear_displacement, 0.0);
+    EXPECT_LE(e.shear_displacement, 0.03 + 1e-9);
+  }
+}
+
+TEST_F(ShearBox, BitIdenticalOnRepeatAndOnTwoThreads) {
+  ShearRunParams r = run_params();
+  r.breakage.internal_cohesion = 100.0e3;
+  r.fidelity.max_shear_displacement = 0.01;  // two threads on every loop are slow on 2 cores
+  r.analysis_window = 0.01;
+  const ShearRunResult a = run_shear_test(packing(), r);
+  r.engine.threads = 2;
+  r.engine.parallel_min_items = 1;
+  const ShearRunResult b = run_shear_test(packing(), r);
+  EXPECT_TRUE(same_series(a.series, b.series));
+  EXPECT_EQ(a.events.size(), b.events.size());
+  EXPECT_EQ(a.summary.window.mean_shear_force, b.summary.window.mean_shear_force);
+}
+
+TEST_F(ShearBox, SnapshotsAtTheRequestedInterval) {
+  ShearRunParams r = run_params();
+  r.snapshot_interval = 0.01;
+  const ShearRunResult res = run_shear_test(packing(), r);
+  ASSERT_EQ(res.snapshots.size(), 4u);  // δ = 0, 0.01, 0.02, 0.03
+  for (std::size_t k = 0; k < res.snapshots.size(); ++k) {
+    const ParticleSnapshot& s = res.snapshots[k];
+    EXPECT_NEAR(s.shear_displacement, 0.01 * static_cast<double>(k), 0.5 * r.fidelity.shear_rate * r.fidelity.time_step + 1e-12);
+    ASSERT_EQ(s.id.size(), packing().particles.size());
+    ASSERT_EQ(s.vertex_offset.size(), s.id.size() + 1);
+    EXPECT_EQ(s.vertex_offset.back(), s.vertices.size());
+    ASSERT_EQ(s.boundary_offset.size(), 8u + 1u);  // 7 walls and flanges, the lid
+    // Confined rubble is in compression on average.
+    double mean = 0.0;
+    for (double p : s.mean_stress) mean += p;
+    EXPECT_GT(mean / static_cast<double>(s.mean_stress.size()), 0.0);
+  }
+}
+
+TEST_F(ShearBox, TimeStepAsAFractionOfTheCriticalStep) {
+  ShearRunParams r = run_params();
+  r.fidelity.time_step_fraction = 0.25;
+  r.fidelity.max_shear_displacement = 0.004;
+  r.analysis_window = 0.004;
+  const ShearRunResult res = run_shear_test(packing(), r);
+  EXPECT_NEAR(res.summary.time_step / res.summary.critical_time_step, 0.25, 1e-12);
+}
+
+TEST_F(ShearBox, WithoutConfinementThereIsNoLid) {
+  ShearRunParams r = run_params();
+  r.confining_pressure = 0.0;
+  r.fidelity.max_shear_displacement = 0.004;
+  r.analysis_window = 0.004;
+  r.snapshot_interval = 0.004;
+  const ShearRunResult res = run_shear_test(packing(), r);
+  EXPECT_EQ(res.snapshots.front().boundary_offset.size(), 7u + 1u);  // 7 walls and flanges only
+  for (double v : res.series.normal_load) EXPECT_EQ(v, 0.0);
+}
+
+TEST_F(ShearBox, CancellationStopsTheRun) {
+  ShearRunParams r = run_params();
+  int calls = 0;
+  try {
+    run_shear_test(packing(), r, [&](const Progress& p) { return ++calls < 3 || p.phase != "shearing"; });
+    FAIL() << "not cancelled";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.code(), ErrorCode::cancelled);
+  }
+}
+
+// ---- validation ----------------------------------------------------------------------------
+
+void expect_invalid(const ShearRunParams& r, const Packing& k, const std::string& field, const std::string& unit) {
+  try {
+    run_shear_test(k, r);
+    ADD_FAILURE() << "accepted bad " << field;
+  } catch (const Error& e) {
+    EXPECT_EQ(e.code(), ErrorCode::invalid_input);
+    const std::string m = e.what();
+    EXPECT_NE(m.find(field), std::string::npos) << m;
+    EXPECT_NE(m.find(unit), std::string::npos) << m;
+  }
+}
+
+TEST_F(ShearBox, BadParametersAreRefusedNamingFieldAndUnit) {
+  ShearRunParams r = run_params();
+  r.confining_pressure = -1.0;
+  expect_invalid(r, packing(), "loading.pressure", "Pa");
+  r = run_params();
+  r.confining_pressure = std::nan("");
+  expect_invalid(r, packing(), "loading.pressure", "Pa");
+  r = run_params();
+  r.fidelity.shear_rate = 0.0;
+  expect_invalid(r, packing(), "fidelity.shear_rate", "m/s");
+  r = run_params();
+  r.fidelity.max_shear_displacement = 0.7;  // longer than the box
+  expect_invalid(r, packing(), "fidelity.max_shear_displacement", "m");
+
+  PackingParams p = large_packing(1);
+  p.target_porosity = 1.0;
+  EXPECT_THROW(make_packing(p), Error);
+  p = large_packing(1);
+  p.box_length = 0.1;  // shorter than two block diagonals
+  try {
+    make_packing(p);
+    ADD_FAILURE() << "accepted a box shorter than its blocks";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("box.length = 0.1 m"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(ShearBox, APackingMadeWithOtherParametersIsRefused) {
+  ShearRunParams r = run_params();
+  r.packing.seed = 7;
+  try {
+    run_shear_test(packing(), r);
+    FAIL() << "accepted another seed's packing";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("packing.seed: 1 vs 7"), std::string::npos) << e.what();
+  }
+}
+
+}  // namespace
