@@ -199,6 +199,7 @@ void print_summary(const ShearRunSummary& s, const std::string& preset, double w
   fmt::print("  max strength τ_Rᵐ    {:.1f} Pa\n", s.window.max_shear_strength);
   fmt::print("  breakage events      {} (particles {} -> {})\n", s.breakage_events, s.initial_particles,
              s.final_particles);
+  fmt::print("  porosity             {:.4f} after consolidation\n", s.porosity_consolidated);
   fmt::print("  dilation             {:.3e} m (lid at {:.4f} m after consolidation)\n", s.dilation,
              s.lid_height_consolidated);
   fmt::print("  time step            {:.3e} s (critical {:.3e} s)\n", s.time_step, s.critical_time_step);
@@ -274,6 +275,7 @@ int cmd_summary(const std::string& file, bool json) {
     j["final_particles"] = s.final_particles;
     j["porosity"] = s.porosity;
     j["lid_height_consolidated"] = s.lid_height_consolidated;
+    j["porosity_consolidated"] = s.porosity_consolidated;
     j["dilation"] = s.dilation;
     j["time_step"] = s.time_step;
     j["critical_time_step"] = s.critical_time_step;

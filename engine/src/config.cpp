@@ -468,8 +468,23 @@ void read_loading(const toml::table& root, Source& src, ShearRunParams& p) {
            r.line("mode"));
     }
   }
+  std::string rotation = "free";
+  if (r.text("lid_rotation", rotation)) {
+    if (rotation == "free") {
+      p.lid_rotation = LidRotation::free;
+    } else if (rotation == "fixed") {
+      p.lid_rotation = LidRotation::fixed;
+    } else {
+      fail(src,
+           fmt::format("loading.lid_rotation = \"{}\" is not allowed; allowed: \"free\" (the lid rotates "
+                       "about z), \"fixed\" (a guided lid keeps its orientation)",
+                       rotation),
+           r.line("lid_rotation"));
+    }
+  }
   r.number("lid_mass", "kg", p.lid_mass);
   r.number("lid_thickness", "m", p.lid_thickness);
+  r.number("load_ramp_time", "s", p.consolidation_ramp_time);
   r.number("consolidation_time_limit", "s", p.consolidation_time_limit);
   r.reject_unknown();
 }
@@ -644,9 +659,11 @@ void fields(S& s, V& v) {
   v("breakage", s.breakage);
   v("confining_pressure", s.confining_pressure);
   v("load_mode", s.load_mode);
+  v("lid_rotation", s.lid_rotation);
   v("lid_mass", s.lid_mass);
   v("lid_thickness", s.lid_thickness);
   v("analysis_window", s.analysis_window);
+  v("consolidation_ramp_time", s.consolidation_ramp_time);
   v("consolidation_time_limit", s.consolidation_time_limit);
   v("consolidation_min_time", s.consolidation_min_time);
   v("lid_rest_velocity", s.lid_rest_velocity);
@@ -669,6 +686,7 @@ json encode(double x) {
 }
 
 const char* load_mode_name(LoadMode m) { return m == LoadMode::area ? "area" : "constant"; }
+const char* lid_rotation_name(LidRotation m) { return m == LidRotation::free ? "free" : "fixed"; }
 
 struct JsonWriter {
   json& out;
@@ -679,6 +697,7 @@ struct JsonWriter {
   void operator()(const char* key, const std::string& s) { out[key] = s; }
   void operator()(const char* key, const Vec2& g) { out[key] = json::array({encode(g.x()), encode(g.y())}); }
   void operator()(const char* key, LoadMode m) { out[key] = load_mode_name(m); }
+  void operator()(const char* key, LidRotation m) { out[key] = lid_rotation_name(m); }
   template <HasFields R>
   void operator()(const char* key, const R& record) {
     out[key] = write(record);
@@ -753,6 +772,16 @@ struct JsonReader {
       m = LoadMode::constant;
     } else {
       malformed(key, j, "\"area\" or \"constant\"");
+    }
+  }
+  void operator()(const char* key, LidRotation& m) {
+    const json& j = at(key);
+    if (j == "free") {
+      m = LidRotation::free;
+    } else if (j == "fixed") {
+      m = LidRotation::fixed;
+    } else {
+      malformed(key, j, "\"free\" or \"fixed\"");
     }
   }
   template <HasFields R>

@@ -614,6 +614,7 @@ void for_each_summary_value(Summary& s, F&& f) {
   f("initial_particles", "1", s.initial_particles);
   f("final_particles", "1", s.final_particles);
   f("porosity", "1", s.porosity);
+  f("porosity_consolidated", "1", s.porosity_consolidated);
   f("lid_height_consolidated", "m", s.lid_height_consolidated);
   f("dilation", "m", s.dilation);
   f("time_step", "s", s.time_step);

@@ -78,6 +78,7 @@ void validate(const ShearRunParams& p) {
   require_range("loading.lid_thickness", p.lid_thickness, "m", 1.0e-3, 1.0);
   require_range("loading.consolidation_time_limit", p.consolidation_time_limit, "s", 0.0, 1000.0);
   require_range("loading.consolidation_min_time", p.consolidation_min_time, "s", 0.0, 1000.0);
+  require_range("loading.load_ramp_time", p.consolidation_ramp_time, "s", 0.0, 100.0);
   require_range("loading.lid_rest_velocity", p.lid_rest_velocity, "m/s", 1.0e-9, 10.0);
   require_range("analysis.window", p.analysis_window, "m", 1.0e-4, 10.0);
   require_range("output.snapshot_interval", p.snapshot_interval, "m", 0.0, 10.0);
@@ -429,31 +430,42 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
   // The lid, resting on the highest particle point, when there is a confining pressure: with
   // P = 0 there is nothing for it to do (the engine models only what the scene requires).
   int lid = -1;
-  const double lid_length = L - 2.0 * kLidClearance;
+  const double full_load = P * L * t;  // N at δ = 0 in both load modes
+  const double lid_weight = params.lid_mass * -e.gravity.y();
+  const double start_load = std::min(full_load, lid_weight);
   if (P > 0.0) {
     double top = 0.0;
     for (const ConvexPolygon& s : world.world_shapes()) top = std::max(top, bounding_box(s).hi.y());
     const ConvexPolygon plate = ConvexPolygon::box(kLidClearance, top, L - kLidClearance, top + params.lid_thickness);
-    lid = static_cast<int>(world.add_lid("lid", plate, params.lid_mass, P * L * t));
+    lid = static_cast<int>(world.add_lid("lid", plate, params.lid_mass, start_load));
     world.set_lid_follow(static_cast<std::uint32_t>(lid), static_cast<int>(walls.upper_left));
+    world.set_lid_rotation_free(static_cast<std::uint32_t>(lid), params.lid_rotation == LidRotation::free);
   }
-  (void)lid_length;
   auto lid_height = [&]() {
     return lid < 0 ? 0.0 : world.boundary(static_cast<std::uint32_t>(lid)).position.y() - 0.5 * params.lid_thickness;
   };
 
-  // Consolidation: until the lid (or, without one, the bed) is at rest.
+  // Consolidation: the load grows linearly from the lid's own weight to P L t over the ramp
+  // time (applied at once, N would drop the lid onto the rubble like a hammer: a 1 kg lid under
+  // 138 N starts at 14 g), then holds until the lid (or, without one, the bed) is at rest.
   {
     const double dt = e.time_step;
     const std::uint64_t chunk = std::max<std::uint64_t>(1, steps_for(0.005, dt));
-    const std::uint64_t max_steps = steps_for(params.consolidation_time_limit, dt);
-    const std::uint64_t min_steps = steps_for(params.consolidation_min_time, dt);
+    const std::uint64_t max_steps =
+        steps_for(params.consolidation_ramp_time, dt) + steps_for(params.consolidation_time_limit, dt);
+    const std::uint64_t ramp_steps = steps_for(params.consolidation_ramp_time, dt);
+    const std::uint64_t min_steps = ramp_steps + steps_for(params.consolidation_min_time, dt);
     const double n = static_cast<double>(world.particle_count());
     std::uint64_t done = 0;
     while (done < max_steps) {
       const std::uint64_t k = std::min(chunk, max_steps - done);
-      world.run(k);
-      done += k;
+      for (std::uint64_t j = 0; j < k; ++j, ++done) {
+        if (lid >= 0 && done <= ramp_steps) {
+          const double f = ramp_steps == 0 ? 1.0 : static_cast<double>(done + 1) / static_cast<double>(ramp_steps + 1);
+          world.set_lid_load(static_cast<std::uint32_t>(lid), start_load + (full_load - start_load) * std::min(1.0, f));
+        }
+        world.step();
+      }
       require_continue(progress, Progress{.phase = "consolidation", .time = world.time(),
                                           .max_shear_displacement = fid.max_shear_displacement,
                                           .porosity = packing.porosity, .steps = world.step_count(),
@@ -465,6 +477,8 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
     result.summary.consolidation_time = static_cast<double>(done) * dt;
   }
   result.summary.lid_height_consolidated = lid_height();
+  result.summary.porosity_consolidated =
+      measure_porosity(world, L, t, std::max(params.packing.block.width, params.packing.block.height)).porosity;
   result.summary.time_step = e.time_step;
   result.summary.critical_time_step = world.critical_time_step();
 

@@ -207,6 +207,15 @@ void World<Mode>::set_lid_load(std::uint32_t k, double load) {
 }
 
 template <class Mode>
+void World<Mode>::set_lid_rotation_free(std::uint32_t k, bool free) {
+  Boundary<Mode>& b = boundaries_.at(k);
+  if (b.kind != BoundaryKind::lid)
+    throw Error(ErrorCode::invalid_input, fmt::format("boundary '{}' is not a lid", b.name));
+  b.rotation_free = free;
+  if (!free) b.angular_velocity = {};
+}
+
+template <class Mode>
 void World<Mode>::set_lid_follow(std::uint32_t k, int followed) {
   Boundary<Mode>& b = boundaries_.at(k);
   if (b.kind != BoundaryKind::lid)
@@ -333,7 +342,7 @@ void World<Mode>::kick(double h) {
     if (b.kind != BoundaryKind::lid) continue;
     // Free in y and rotation; the external force is the load N straight down (own weight included).
     b.velocity.y() += h * (b.contact_force.y() - b.load) / b.mass;
-    b.angular_velocity += h * b.contact_torque / b.inertia;
+    if (b.rotation_free) b.angular_velocity += h * b.contact_torque / b.inertia;
   }
 }
 

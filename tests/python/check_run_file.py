@@ -71,7 +71,7 @@ SUMMARY = {
     "max_shear_force": ("N", "f"), "mean_shear_resistance": ("Pa", "f"),
     "max_shear_strength": ("Pa", "f"), "breakage_events": ("1", "u"),
     "initial_particles": ("1", "u"), "final_particles": ("1", "u"), "porosity": ("1", "f"),
-    "lid_height_consolidated": ("m", "f"), "dilation": ("m", "f"), "time_step": ("s", "f"),
+    "porosity_consolidated": ("1", "f"), "lid_height_consolidated": ("m", "f"), "dilation": ("m", "f"), "time_step": ("s", "f"),
     "critical_time_step": ("s", "f"), "consolidation_time": ("s", "f"), "steps": ("1", "u"),
     "particle_steps": ("1", "u"),
     "engine_steps": ("1", "u"), "engine_particle_steps": ("1", "u"),

@@ -110,6 +110,27 @@ def check_packing(path):
     return meta
 
 
+def check_reload_is_bit_identical(sim, work):
+    """The same run made from the saved packing and from a packing made in memory: every series
+    and breakage column must be equal bit for bit (the saved packing is the packing)."""
+    import h5py
+    import numpy as np
+    run(sim, ["shear", "run.toml", "-o", "memory.h5"], work)
+    with h5py.File(os.path.join(work, "run.h5"), "r") as a, h5py.File(os.path.join(work, "memory.h5"), "r") as b:
+        for group in ("series", "breakage"):
+            names = sorted(a[group].keys())
+            if names != sorted(b[group].keys()):
+                raise Failure(f"/{group} differs in its datasets: {names} vs {sorted(b[group].keys())}")
+            for name in names:
+                x, y = a[group][name][()], b[group][name][()]
+                if x.shape != y.shape or x.tobytes() != y.tobytes():
+                    raise Failure(f"/{group}/{name} differs between the run from packing.h5 and the run "
+                                  f"that made its packing in memory")
+        n = len(a["series"]["shear_force"])
+        if n == 0 or not np.all(np.isfinite(a["series"]["shear_force"][()])):
+            raise Failure("the compared series is empty or not finite")
+
+
 def check_foreign_file_is_refused(sim, work):
     """A valid HDF5 file that is not a rubble run: `summary` must fail and say which file."""
     import h5py
@@ -160,6 +181,9 @@ def main():
                 raise Failure(f"summary --json did not print JSON ({e}):\n{p.stdout[:2000]}")
             check_summary_json(report, result)
             print("summary --json agrees with /summary")
+
+            check_reload_is_bit_identical(sim, work)
+            print("a run from the saved packing equals, bit for bit, one that packs in memory")
 
             check_foreign_file_is_refused(sim, work)
             print("a foreign HDF5 file is refused with its name")

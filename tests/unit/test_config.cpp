@@ -129,8 +129,10 @@ min_fragment_area_fraction = 0.03
 [loading]
 pressure = 11030
 mode = "constant"
+lid_rotation = "fixed"
 lid_mass = 2.0
 lid_thickness = 0.03
+load_ramp_time = 0.2
 consolidation_time_limit = 1.5
 
 [analysis]
@@ -191,8 +193,10 @@ TEST(RunFile, EveryKeyMapsToItsField) {
 
   EXPECT_EQ(p.confining_pressure, 11030.0);
   EXPECT_EQ(p.load_mode, LoadMode::constant);
+  EXPECT_EQ(p.lid_rotation, LidRotation::fixed);
   EXPECT_EQ(p.lid_mass, 2.0);
   EXPECT_EQ(p.lid_thickness, 0.03);
+  EXPECT_EQ(p.consolidation_ramp_time, 0.2);
   EXPECT_EQ(p.consolidation_time_limit, 1.5);
   EXPECT_EQ(p.analysis_window, 0.25);
   EXPECT_EQ(p.snapshot_interval, 0.01);
@@ -505,11 +509,13 @@ std::vector<Mutation> mutations() {
       {"breakage.max_admissibility_tries", [](ShearRunParams& p) { p.breakage.max_admissibility_tries = 8; }},
       {"confining_pressure", [](ShearRunParams& p) { p.confining_pressure = 11.03e3; }},
       {"load_mode", [](ShearRunParams& p) { p.load_mode = LoadMode::constant; }},
+      {"lid_rotation", [](ShearRunParams& p) { p.lid_rotation = LidRotation::fixed; }},
       {"lid_mass", [](ShearRunParams& p) { p.lid_mass = 2.5; }},
       {"lid_thickness", [](ShearRunParams& p) { p.lid_thickness = 0.025; }},
       {"analysis_window", [](ShearRunParams& p) { p.analysis_window = 0.2; }},
       {"consolidation_time_limit", [](ShearRunParams& p) { p.consolidation_time_limit = 3.0; }},
       {"consolidation_min_time", [](ShearRunParams& p) { p.consolidation_min_time = 0.1; }},
+      {"consolidation_ramp_time", [](ShearRunParams& p) { p.consolidation_ramp_time = 0.3; }},
       {"lid_rest_velocity", [](ShearRunParams& p) { p.lid_rest_velocity = 5e-5; }},
       {"snapshot_interval", [](ShearRunParams& p) { p.snapshot_interval = 0.01; }},
       {"fidelity.preset", [](ShearRunParams& p) { p.fidelity.preset = "fast+custom"; }},
@@ -543,7 +549,7 @@ TEST(CanonicalJson, StructSizesMatchTheFieldLists) {
   EXPECT_EQ(sizeof(BreakageParams), 64u) << "BreakageParams changed";
   EXPECT_EQ(sizeof(Fidelity), 120u) << "Fidelity changed";
   EXPECT_EQ(sizeof(PackingParams), 304u) << "PackingParams changed";
-  EXPECT_EQ(sizeof(ShearRunParams), 688u) << "ShearRunParams changed";
+  EXPECT_EQ(sizeof(ShearRunParams), 704u) << "ShearRunParams changed";
 }
 
 TEST(CanonicalJson, EveryFieldChangesTheRecord) {

@@ -108,6 +108,7 @@ ShearRunSummary distinct_summary() {
   s.final_particles = 43;
   s.porosity = 0.1 + 0.2;
   s.lid_height_consolidated = 0.301;
+  s.porosity_consolidated = 0.287;
   s.dilation = -1e-300;
   s.time_step = 5e-6;
   s.critical_time_step = 2.5e-5;
@@ -334,6 +335,7 @@ TEST_F(H5io, RunSummaryReadsBackEveryValue) {
   EXPECT_EQ(b.final_particles, a.final_particles);
   EXPECT_TRUE(same_bits(b.porosity, a.porosity));
   EXPECT_EQ(b.lid_height_consolidated, a.lid_height_consolidated);
+  EXPECT_EQ(b.porosity_consolidated, a.porosity_consolidated);
   EXPECT_TRUE(same_bits(b.dilation, a.dilation));
   EXPECT_EQ(b.time_step, a.time_step);
   EXPECT_EQ(b.critical_time_step, a.critical_time_step);

@@ -188,6 +188,9 @@ TEST_F(ShearBox, UnderConfinementTheFloorCarriesTheLidLoadAndTheWeight) {
   }
   EXPECT_LT(res.series.kinetic_energy.back(), 1e-3);
   EXPECT_GT(res.summary.lid_height_consolidated, 0.3);
+  // Under the lid and at the run's own friction the specimen can only settle further.
+  EXPECT_LE(res.summary.porosity_consolidated, packing().porosity + 0.005);
+  EXPECT_GT(res.summary.porosity_consolidated, 0.15);
 
   // With wall friction (μ = 0.3) the end walls carry part of it (the silo effect) and never add
   // to it: the floor sees less, but not much less in a box wider than it is tall.
@@ -313,6 +316,20 @@ TEST_F(ShearBox, TimeStepAsAFractionOfTheCriticalStep) {
   r.analysis_window = 0.004;
   const ShearRunResult res = run_shear_test(packing(), r);
   EXPECT_NEAR(res.summary.time_step / res.summary.critical_time_step, 0.25, 1e-12);
+}
+
+TEST_F(ShearBox, AFreeLidRotatesAGuidedOneDoesNot) {
+  ShearRunParams r = run_params();
+  r.fidelity.max_shear_displacement = 0.01;
+  r.analysis_window = 0.01;
+  const ShearRunResult free = run_shear_test(packing(), r);
+  double largest = 0.0;
+  for (double q : free.series.lid_rotation) largest = std::max(largest, std::abs(q));
+  EXPECT_GT(largest, 1e-4);  // the bed's surface is rough on the scale of a 60 mm block
+  r.lid_rotation = LidRotation::fixed;
+  const ShearRunResult fixed = run_shear_test(packing(), r);
+  for (double q : fixed.series.lid_rotation) EXPECT_EQ(q, 0.0);
+  EXPECT_GT(fixed.summary.window.mean_shear_force, 0.0);
 }
 
 TEST_F(ShearBox, WithoutConfinementThereIsNoLid) {

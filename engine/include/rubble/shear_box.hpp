@@ -132,6 +132,9 @@ void validate(const Fidelity& f);
 
 // ---- One shear test ------------------------------------------------------------------------
 enum class LoadMode : std::uint8_t { area, constant };  // N = P A(δ)  or  N = P L t
+// SPEC.md: the lid rotates about z (free). A guided lid (fixed) keeps its orientation: on beds
+// of large blocks (L / w = 10) a free lid can settle tilted by 5-15° on a rough surface.
+enum class LidRotation : std::uint8_t { free, fixed };
 
 struct ShearRunParams {
   PackingParams packing;                // which packing (and how it is made)
@@ -141,10 +144,12 @@ struct ShearRunParams {
   BreakageParams breakage{.internal_cohesion = std::numeric_limits<double>::infinity()};  // c = ∞: off
   double confining_pressure = 5.75e3;   // P, Pa
   LoadMode load_mode = LoadMode::area;
+  LidRotation lid_rotation = LidRotation::free;
   double lid_mass = 1.0;                // kg
   double lid_thickness = 0.02;          // m (y extent of the plate)
   double analysis_window = default_analysis_window;  // δ_w, m
-  double consolidation_time_limit = 2.0;  // s
+  double consolidation_ramp_time = 0.1;   // s over which N grows from the lid's weight to P L t
+  double consolidation_time_limit = 2.0;  // s after the ramp
   double consolidation_min_time = 0.05;   // s
   double lid_rest_velocity = 1.0e-4;      // consolidated once |v_lid| below this, m/s
   double snapshot_interval = 0.0;         // δ between particle snapshots, m (0: none)
@@ -195,6 +200,9 @@ struct ShearRunSummary {
   std::uint64_t initial_particles = 0;
   std::uint64_t final_particles = 0;
   double porosity = 0.0;             // of the packing
+  // φ of the specimen after consolidation (same measure, the particles only): the packing is
+  // prepared at the deposition friction and settles further at the run's own friction.
+  double porosity_consolidated = 0.0;
   double lid_height_consolidated = 0.0;  // m, at δ = 0
   double dilation = 0.0;             // lid height at δ_max minus at δ = 0, m
   double time_step = 0.0;            // Δt used, s

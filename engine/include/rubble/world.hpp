@@ -60,6 +60,7 @@ struct Boundary {
   typename Mode::Inertia inertia{};  // kg m^2
   double load = 0.0;                 // N, total downward force on the rubble, own weight included
   int follow = -1;                   // boundary whose x velocity the lid copies (-1: none)
+  bool rotation_free = true;         // false: the lid keeps its orientation (a guided lid)
 
   // Outputs of the last step: the force and torque (about the centroid) the particles exert.
   Vec contact_force = Mode::zero();          // N
@@ -157,6 +158,8 @@ class World {
   void set_boundary_oscillation(std::uint32_t b, const Vec& amplitude, double frequency);
   void set_lid_load(std::uint32_t b, double load);  // N, total downward force (own weight included)
   void set_lid_follow(std::uint32_t b, int followed);
+  // A free lid rotates under the torque of its contacts (the default); a guided one does not.
+  void set_lid_rotation_free(std::uint32_t b, bool free);
   void set_global_damping(double rate);             // 1/s
   void set_gravity(const Vec& g);
 
