@@ -236,7 +236,9 @@ int cmd_shear(const std::string& file, const std::string& out, const std::string
   meta.host = host_name();
   meta.started = started;
   meta.wall_time = wall;
-  meta.particle_steps_per_second = static_cast<double>(r.summary.particle_steps + k.particle_steps) / std::max(wall, 1e-9);
+  // The packing's own steps count only when it was made here, in this wall time.
+  const std::uint64_t packing_steps = packing_file.empty() ? k.particle_steps : 0;
+  meta.particle_steps_per_second = static_cast<double>(r.summary.particle_steps + packing_steps) / std::max(wall, 1e-9);
   meta.threads = p.engine.threads;
   write_run(out, r, meta);
   fmt::print("shear test: {} blocks ({}), L = {} m, P = {} Pa, c = {} Pa, seed {}\n", k.particles.size(),
