@@ -354,6 +354,27 @@ TEST_F(ShearBox, CancellationStopsTheRun) {
   }
 }
 
+TEST(ShearBoxLength, TheBoxLengthStudyUsesTheSameScene) {
+  // L = 1.2 m (L / w = 20 for the large blocks): twice the blocks, the same code path.
+  PackingParams p = large_packing(3, 0.35);
+  p.box_length = 1.2;
+  const Packing k = make_packing(p);
+  EXPECT_EQ(k.particles.size(), 130u);
+  ShearRunParams r;
+  r.packing = p;
+  r.fidelity = fast_fidelity(0.01);
+  r.analysis_window = 0.01;
+  const ShearRunResult res = run_shear_test(k, r);
+  const auto& s = res.series;
+  ASSERT_EQ(s.size(), 5u);
+  for (std::size_t i = 0; i < s.size(); ++i)
+    EXPECT_NEAR(s.shear_area[i], (1.2 - s.shear_displacement[i]) * 0.04, 1e-15);
+  EXPECT_NEAR(s.normal_load.back(), r.confining_pressure * (1.2 - 0.009) * 0.04, 1e-3 * r.confining_pressure * 0.048);
+  EXPECT_GT(res.summary.window.mean_shear_force, 0.0);
+  for (const auto& q : k.particles)
+    for (const Vec2& v : q.vertices) EXPECT_LT(v.x(), 1.2 + 1e-3);
+}
+
 // ---- validation ----------------------------------------------------------------------------
 
 void expect_invalid(const ShearRunParams& r, const Packing& k, const std::string& field, const std::string& unit) {
