@@ -23,6 +23,8 @@ rubble_add_test(test_analysis    LABELS unit         SOURCES unit/test_analysis.
 rubble_add_test(test_config      LABELS unit         SOURCES unit/test_config.cpp)
 rubble_add_test(test_h5io        LABELS unit         SOURCES unit/test_h5io.cpp)
 rubble_add_test(test_shear_box   LABELS scene        SOURCES unit/test_shear_box.cpp)
+rubble_add_test(test_wire        LABELS unit         SOURCES unit/test_wire.cpp)
+target_link_libraries(test_wire PRIVATE rubble::wire)
 
 # Tests that use the runner and read its files as a user would: Debian's /usr/bin/python3 (h5py,
 # vtk); `python3` on PATH may be another interpreter without them.
@@ -35,4 +37,6 @@ add_test(NAME test_cli_errors_python
                  --sim $<TARGET_FILE:rubble-sim>)
 set_tests_properties(test_run_file_python test_cli_errors_python PROPERTIES LABELS "runner" TIMEOUT 600)
 
+add_subdirectory(service)
+add_subdirectory(e2e)
 add_subdirectory(bench)

@@ -1,0 +1,1 @@
+# End-to-end tests (server + rubble-worker + rubble client): being written.

@@ -1,0 +1,1 @@
+# Service tests (real server processes on loopback, Python client from the .proto): being written.
