@@ -32,6 +32,13 @@ target_include_directories(rubble_wire PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/includ
 target_link_libraries(rubble_wire PUBLIC rubble::proto rubble::io PRIVATE tomlplusplus::tomlplusplus fmt::fmt)
 rubble_set_warnings(rubble_wire)
 
+# rubble_sha256: SHA-256 of artifacts and run identities (self-contained; the server, the
+# worker and the client link the same code so that they agree by construction).
+add_library(rubble_sha256 src/sha256.cpp)
+target_include_directories(rubble_sha256 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(rubble_sha256 PUBLIC rubble::engine PRIVATE fmt::fmt)
+rubble_set_warnings(rubble_sha256)
+
 # Python stubs of the same contract (Debian's protoc with the gRPC Python plugin), for the
 # second, independent client and the service tests: build/proto/python/rubble/v1/*_pb2*.py.
 set(RUBBLE_PY_OUT ${CMAKE_CURRENT_BINARY_DIR}/python)

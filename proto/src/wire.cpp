@@ -1,6 +1,8 @@
 #include "rubble/wire.hpp"
 
 #include <cmath>
+#include <cstdint>
+#include <regex>
 #include <string>
 
 #include <fmt/format.h>
@@ -99,7 +101,17 @@ std::string to_run_toml(const v1::ShearParameters& p, std::uint64_t packing_seed
 }
 
 ShearRunParams to_engine(const v1::ShearParameters& p, std::uint64_t packing_seed, std::string_view context) {
-  return parse_run_toml(to_run_toml(p, packing_seed), context);
+  // TOML integers are signed 64-bit: a larger seed cannot pass through the run file.
+  constexpr std::uint64_t max_seed = static_cast<std::uint64_t>(INT64_MAX);
+  if (packing_seed > max_seed)
+    fail(context, fmt::format("packing seed = {} is outside the allowed range [0, {}]", packing_seed, max_seed));
+  try {
+    return parse_run_toml(to_run_toml(p, packing_seed), context);
+  } catch (const Error& e) {
+    // The parser's "(line N)" counts lines of the generated text, which nobody has seen.
+    static const std::regex line_note(R"( \(line [0-9]+\))");
+    throw Error(e.code(), std::regex_replace(std::string(e.what()), line_note, ""));
+  }
 }
 
 namespace {

@@ -1,1 +1,22 @@
-# End-to-end tests (server + rubble-worker + rubble client): being written.
+# End-to-end: campaign expansion and artifact checksums (unit), and a real rubble-server with real rubble-worker
+# processes driven through the `rubble` client (service).
+rubble_add_test(test_campaign LABELS unit SOURCES test_campaign.cpp)
+target_link_libraries(test_campaign PRIVATE rubble_campaign)
+target_compile_definitions(test_campaign PRIVATE RUBBLE_CAMPAIGNS_DIR="${PROJECT_SOURCE_DIR}/client/campaigns")
+rubble_add_test(test_sha256 LABELS unit SOURCES test_sha256.cpp)
+target_link_libraries(test_sha256 PRIVATE rubble_sha256)
+
+# The whole system on loopback: needs the server, the worker and the client.
+if(TARGET rubble-server AND TARGET rubble-worker AND TARGET rubble)
+  add_test(NAME test_end_to_end
+           COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_end_to_end.py
+                   --server $<TARGET_FILE:rubble-server> --worker $<TARGET_FILE:rubble-worker>
+                   --client $<TARGET_FILE:rubble> --stubs ${PROJECT_BINARY_DIR}/proto/python)
+  set_tests_properties(test_end_to_end PROPERTIES LABELS "service" TIMEOUT 900)
+endif()
+
+# The worker against a scripted WorkerService (failure paths a real server rarely takes).
+add_test(NAME test_worker_protocol
+         COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_worker_protocol.py
+                 --worker $<TARGET_FILE:rubble-worker> --stubs ${PROJECT_BINARY_DIR}/proto/python)
+set_tests_properties(test_worker_protocol PROPERTIES LABELS "service" TIMEOUT 300)

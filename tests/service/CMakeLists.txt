@@ -1,1 +1,18 @@
-# Service tests (real server processes on loopback, Python client from the .proto): being written.
+# Service tests: real rubble-server processes on 127.0.0.1 (port 0, own temp data directory),
+# Python clients and fake workers from the generated stubs (no mocks of the server). Debian's
+# /usr/bin/python3 has grpcio and protobuf; `python3` on PATH may not.
+set(RUBBLE_SERVICE_TESTS
+  test_submit
+  test_auth
+  test_queue
+  test_race
+  test_crash
+  test_analysis
+)
+foreach(t IN LISTS RUBBLE_SERVICE_TESTS)
+  add_test(NAME service_${t}
+           COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/${t}.py
+                   --server $<TARGET_FILE:rubble-server> --stubs ${PROJECT_BINARY_DIR}/proto/python)
+  set_tests_properties(service_${t} PROPERTIES LABELS "service" TIMEOUT 120
+                       ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
+endforeach()

@@ -91,6 +91,7 @@ TEST(Wire, ErrorsNameTheFieldValueAndUnit) {
   std::string m = error_of([&] { wire::to_engine(p, 1, "strength/small"); });
   EXPECT_NE(m.find("strength/small"), std::string::npos) << m;
   EXPECT_NE(m.find("loading.pressure = -5 Pa"), std::string::npos) << m;
+  EXPECT_EQ(m.find("(line"), std::string::npos) << m;  // lines of a text nobody wrote
 
   v1::ShearParameters q;
   q.mutable_loading()->set_pressure(std::nan(""));
@@ -101,6 +102,9 @@ TEST(Wire, ErrorsNameTheFieldValueAndUnit) {
   s.mutable_particles()->set_size("huge");
   m = error_of([&] { wire::to_engine(s, 1, "c"); });
   EXPECT_NE(m.find("huge"), std::string::npos) << m;
+
+  m = error_of([&] { wire::to_engine(v1::ShearParameters{}, std::uint64_t{1} << 63, "c"); });
+  EXPECT_NE(m.find("packing seed = 9223372036854775808"), std::string::npos) << m;
 
   v1::ShearParameters t;
   t.mutable_fidelity()->set_preset("paper\"\n[run]\nthreads = 9");  // quoting cannot inject keys

@@ -1,0 +1,31 @@
+#pragma once
+// The subcommands of `rubble` (docs/client.md). Each returns the process's exit status, throws
+// RpcError for a failed call and rubble::Error for bad input; main() reports both.
+#include <cstdint>
+#include <string>
+
+#include "session.hpp"
+
+namespace rubble::client {
+
+// Expands and checks the campaign file; --dry-run prints the expansion without a server.
+int submit_command(Session* session, const std::string& file, bool dry_run, bool list);
+
+// One campaign's counts, throughput and ETA, optionally followed live; all campaigns without an id.
+int status_command(Session& session, const std::string& campaign_id, bool watch);
+
+struct RunsQuery {
+  std::string campaign_id, state, kind, configuration, format = "table";
+  std::int64_t limit = 0;  // 0: all
+};
+int runs_command(Session& session, const RunsQuery& query);
+
+int fetch_command(Session& session, const std::string& run, std::string output);
+int cancel_command(Session& session, const std::string& run, const std::string& campaign_id);
+int analysis_command(Session& session, const std::string& campaign_id, const std::string& format,
+                     const std::string& part);
+
+// A full run id from an id or a unique prefix of one (as the tables print them).
+std::string resolve_run_id(Session& session, const std::string& id_or_prefix);
+
+}  // namespace rubble::client

@@ -1,0 +1,108 @@
+// rubble: the command-line client of a rubble-server (docs/client.md).
+//
+//   rubble [--server HOST:PORT] [--token-file F] [--tls-ca F] COMMAND ...
+//     submit FILE.toml [--dry-run [--list]]
+//     status [CAMPAIGN] [--watch]
+//     runs [--campaign ID] [--state S] [--kind K] [--configuration NAME] [--format F] [--limit N]
+//     fetch RUN [-o FILE]
+//     cancel (--run ID | --campaign ID)
+//     analysis CAMPAIGN [--format F] [--part P]
+//
+// Errors go to stderr as "rubble: <status>: <message>"; exit statuses in session.hpp.
+#include <string>
+
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+
+#include "commands.hpp"
+#include "rubble/error.hpp"
+
+namespace {
+
+using namespace rubble::client;
+
+struct Global {
+  std::string server = "127.0.0.1:50051", token_file, tls_ca;
+};
+
+int report(const std::string& status, const std::string& message, int code) {
+  fmt::print(stderr, "rubble: {}: {}\n", status, message);
+  return code;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"rubble: submit, follow and query DEM campaigns on a rubble-server (see docs/client.md)"};
+  app.require_subcommand(1);
+  app.fallthrough();  // global flags may follow the subcommand too
+  Global g;
+  app.add_option("--server", g.server, "server address HOST:PORT")->envname("RUBBLE_SERVER")->capture_default_str();
+  app.add_option("--token-file", g.token_file, "file holding the client token (sent as a bearer token)")
+      ->envname("RUBBLE_TOKEN_FILE");
+  app.add_option("--tls-ca", g.tls_ca, "PEM root certificates: connect with TLS, verifying the server against them")
+      ->envname("RUBBLE_TLS_CA");
+
+  std::string file, campaign, run, output, format = "table", part = "configurations";
+  bool dry_run = false, list = false, watch = false;
+  RunsQuery query;
+
+  CLI::App* submit = app.add_subcommand("submit", "expand a campaign file and submit it (idempotent)");
+  submit->add_option("FILE.toml", file, "campaign file")->required();
+  submit->add_flag("--dry-run", dry_run, "check and expand the file only; print the counts; no server needed");
+  submit->add_flag("--list", list, "with --dry-run: print every configuration's name");
+
+  CLI::App* status = app.add_subcommand("status", "counts by state, throughput and ETA; campaigns without an id");
+  status->add_option("CAMPAIGN", campaign, "campaign id");
+  status->add_flag("--watch", watch, "follow the campaign until it is done");
+
+  CLI::App* runs = app.add_subcommand("runs", "list runs with their results");
+  runs->add_option("--campaign", query.campaign_id, "campaign id");
+  runs->add_option("--state", query.state, "waiting, queued, running, succeeded, failed or cancelled");
+  runs->add_option("--kind", query.kind, "packing or shear");
+  runs->add_option("--configuration", query.configuration, "configuration name");
+  runs->add_option("--format", query.format, "table, csv or json")->capture_default_str();
+  runs->add_option("--limit", query.limit, "at most this many runs (0: all)")->capture_default_str();
+
+  CLI::App* fetch = app.add_subcommand("fetch", "download a run's HDF5 file (SHA-256 verified, written atomically)");
+  fetch->add_option("RUN", run, "run id or a unique prefix")->required();
+  fetch->add_option("-o,--output", output, "file to write (default: RUN_ID.h5)");
+
+  CLI::App* cancel = app.add_subcommand("cancel", "cancel a run or a whole campaign");
+  auto* cancel_run = cancel->add_option("--run", run, "run id or a unique prefix");
+  auto* cancel_campaign = cancel->add_option("--campaign", campaign, "campaign id");
+  cancel_run->excludes(cancel_campaign);
+  cancel->require_option(1);
+
+  CLI::App* analysis = app.add_subcommand("analysis", "per-configuration statistics and fits (SPEC.md section 6)");
+  analysis->add_option("CAMPAIGN", campaign, "campaign id")->required();
+  analysis->add_option("--format", format, "table, csv or json")->capture_default_str();
+  analysis->add_option("--part", part, "with --format csv: configurations, mohr_coulomb or strength_effect")
+      ->capture_default_str();
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int code = app.exit(e);
+    return code == 0 ? exit_ok : exit_invalid_input;
+  }
+
+  try {
+    if (*submit && dry_run) return submit_command(nullptr, file, true, list);
+    Session session(rubble::net::make_endpoint(g.server, g.token_file, g.tls_ca));
+    if (*submit) return submit_command(&session, file, false, list);
+    if (*status) return status_command(session, campaign, watch);
+    if (*runs) return runs_command(session, query);
+    if (*fetch) return fetch_command(session, run, output);
+    if (*cancel) return cancel_command(session, run, campaign);
+    if (*analysis) return analysis_command(session, campaign, format, part);
+  } catch (const RpcError& e) {
+    return report(rubble::net::status_name(e.status().error_code()), e.what(), exit_status_of(e.status().error_code()));
+  } catch (const rubble::Error& e) {
+    return report(rubble::to_string(e.code()), e.what(),
+                  e.code() == rubble::ErrorCode::invalid_input ? exit_invalid_input : exit_other);
+  } catch (const std::exception& e) {
+    return report("error", e.what(), exit_other);
+  }
+  return exit_other;
+}

@@ -1,0 +1,54 @@
+#pragma once
+// How the client prints: aligned tables for people, CSV and JSON for scripts, and the few value
+// formats (durations, times, enum names) the commands share.
+#include <cstdio>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <google/protobuf/message.h>
+#include <google/protobuf/timestamp.pb.h>
+
+#include "rubble/v1/rubble.pb.h"
+
+namespace rubble::client {
+
+enum class Format { table, csv, json };
+Format parse_format(const std::string& name);  // Error(invalid_input) for anything else
+
+// Columns padded to the widest cell (counted in characters as a terminal shows them, so S̄ and
+// τ_Rᵐ line up); columns marked numeric are right-aligned.
+class Table {
+ public:
+  explicit Table(std::vector<std::string> header, std::vector<bool> numeric = {});
+  void add(std::vector<std::string> row) { rows_.push_back(std::move(row)); }
+  bool empty() const { return rows_.empty(); }
+  void print(std::FILE* out = stdout) const;
+
+ private:
+  std::vector<std::string> header_;
+  std::vector<bool> numeric_;
+  std::vector<std::vector<std::string>> rows_;
+};
+
+std::size_t display_width(std::string_view utf8);
+
+// One CSV line (RFC 4180 quoting), with the newline.
+std::string csv_line(const std::vector<std::string>& cells);
+
+// The message as JSON with the .proto field names (docs/client.md: 64-bit integers are strings,
+// infinity is "Infinity", as protobuf's JSON mapping has it).
+std::string to_json(const google::protobuf::Message& m);
+
+std::string format_duration(double seconds);        // 00:42, 1:02:03, "--:--" when unknown
+std::string format_time(const google::protobuf::Timestamp& t);  // 2024-05-01 12:00:00Z, "-" when unset
+std::string run_state_name(v1::RunState s);         // "succeeded"
+std::string campaign_state_name(v1::CampaignState s);
+std::string job_kind_name(v1::JobKind k);           // "packing", "shear"
+v1::RunState parse_run_state(const std::string& name);
+v1::JobKind parse_job_kind(const std::string& name);
+
+// Shortest text that reads back to the same double ("inf" for infinity): CSV cells.
+std::string exact(double x);
+
+}  // namespace rubble::client

@@ -1,0 +1,265 @@
+#include "analysis.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <set>
+#include <unordered_map>
+#include <unordered_set>
+
+#include <nlohmann/json.hpp>
+
+#include "rubble/analysis.hpp"
+#include "rubble/error.hpp"
+
+namespace rubble::service {
+
+namespace {
+
+using nlohmann::json;
+
+constexpr const char* kPressurePath = "confining_pressure";
+constexpr const char* kCohesionPath = "breakage.internal_cohesion";
+
+void set_statistic(v1::Statistic* s, const std::vector<double>& x) {
+  s->set_n(static_cast<int>(x.size()));
+  if (x.empty()) return;
+  double mean = 0.0;
+  for (double v : x) mean += v;
+  mean /= static_cast<double>(x.size());
+  double ss = 0.0;
+  for (double v : x) ss += (v - mean) * (v - mean);
+  s->set_mean(mean);
+  s->set_sd(x.size() > 1 ? std::sqrt(ss / static_cast<double>(x.size() - 1)) : 0.0);
+}
+
+void flatten(const json& j, const std::string& prefix, std::map<std::string, std::string>& out) {
+  if (j.is_object()) {
+    for (auto it = j.begin(); it != j.end(); ++it)
+      flatten(it.value(), prefix.empty() ? it.key() : prefix + "." + it.key(), out);
+  } else if (j.is_string()) {
+    out[prefix] = j.get<std::string>();
+  } else {
+    out[prefix] = j.dump();
+  }
+}
+
+// Engine JSON paths as the wire contract spells them, where they differ.
+std::string display_path(const std::string& p) {
+  static const std::unordered_map<std::string, std::string> names = {
+      {"packing.box_length", "box.length"},
+      {"packing.box_height", "box.height"},
+      {"packing.block.thickness", "box.thickness"},
+      {"packing.size_class", "particles.size"},
+      {"packing.block.width", "particles.width"},
+      {"packing.block.height", "particles.height"},
+      {"packing.target_porosity", "packing.porosity"},
+      {"confining_pressure", "loading.pressure"},
+      {"breakage.internal_cohesion", "breakage.cohesion"},
+      {"breakage.internal_friction", "breakage.friction"},
+      {"load_mode", "loading.mode"},
+      {"lid_rotation", "loading.lid_rotation"},
+      {"lid_mass", "loading.lid_mass"},
+      {"lid_thickness", "loading.lid_thickness"},
+      {"consolidation_ramp_time", "loading.load_ramp_time"},
+      {"consolidation_time_limit", "loading.consolidation_time_limit"},
+      {"analysis_window", "analysis.window"},
+      {"snapshot_interval", "output.snapshot_interval"},
+  };
+  auto it = names.find(p);
+  if (it != names.end()) return it->second;
+  if (p.rfind("engine.", 0) == 0) return "material." + p.substr(7);
+  return p;
+}
+
+// Label order: the study variables first.
+int label_rank(const std::string& path) {
+  static const char* order[] = {"packing.size_class", "packing.box_length", "confining_pressure",
+                                "breakage.internal_cohesion"};
+  for (int k = 0; k < 4; ++k)
+    if (path == order[k]) return k;
+  return 4;
+}
+
+struct Group {
+  std::string label;
+  std::vector<std::size_t> members;  // configuration indices
+};
+
+// Groups of configurations equal in everything but `free_path` (and in their group name).
+std::vector<Group> group_by(const std::vector<AnalysisConfiguration>& cfgs,
+                            const std::vector<std::map<std::string, std::string>>& flat,
+                            const std::set<std::string>& varying, const std::string& free_path) {
+  std::vector<Group> groups;
+  std::unordered_map<std::string, std::size_t> index;
+  for (std::size_t i = 0; i < cfgs.size(); ++i) {
+    std::string key = cfgs[i].group + '\x1f';
+    std::string label = cfgs[i].group;
+    std::vector<std::pair<int, std::string>> shown;
+    const auto size_it = flat[i].find("packing.size_class");
+    const bool named_size = size_it != flat[i].end() && size_it->second != "custom";
+    for (const auto& [path, value] : flat[i]) {
+      if (path == free_path) continue;
+      key += path + '=' + value + '\x1f';
+      if (!varying.count(path)) continue;
+      // Derived values add nothing to the label: block dimensions of a named size class, the
+      // packing's copy of the material.
+      if (named_size && path.rfind("packing.block.", 0) == 0 && path != "packing.block.thickness") continue;
+      if (path.rfind("packing.engine.", 0) == 0) continue;
+      std::string item = display_path(path) + "=" + value;
+      if (std::find_if(shown.begin(), shown.end(), [&](const auto& e) { return e.second == item; }) == shown.end())
+        shown.emplace_back(label_rank(path), std::move(item));
+    }
+    std::stable_sort(shown.begin(), shown.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
+    auto it = index.find(key);
+    if (it == index.end()) {
+      std::string joined;
+      for (const auto& s : shown) joined += (joined.empty() ? "" : ", ") + s.second;
+      if (!label.empty() && !joined.empty()) label += ": ";
+      label += joined;
+      if (label.empty()) label = "all";
+      index.emplace(key, groups.size());
+      groups.push_back(Group{label, {i}});
+    } else {
+      groups[it->second].members.push_back(i);
+    }
+  }
+  return groups;
+}
+
+double quantity(const v1::RunResult& r, const std::string& name) {
+  return name == "mean_shear_resistance" ? r.window().mean_shear_resistance() : r.window().max_shear_strength();
+}
+
+}  // namespace
+
+v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<AnalysisConfiguration>& cfgs) {
+  v1::CampaignAnalysis out;
+  out.set_campaign_id(campaign_id);
+
+  for (const AnalysisConfiguration& c : cfgs) {
+    v1::ConfigurationSummary* s = out.add_configurations();
+    s->set_configuration(c.name);
+    s->set_group(c.group);
+    s->set_size(c.size);
+    s->set_box_length(c.box_length);
+    s->set_pressure(c.pressure);
+    s->set_cohesion(c.cohesion);
+    std::vector<double> sf, mf, msr, mss, be;
+    for (const auto& [id, r] : c.results) {
+      sf.push_back(r.window().mean_shear_force());
+      mf.push_back(r.window().max_shear_force());
+      msr.push_back(r.window().mean_shear_resistance());
+      mss.push_back(r.window().max_shear_strength());
+      be.push_back(static_cast<double>(r.breakage_events()));
+    }
+    set_statistic(s->mutable_mean_shear_force(), sf);
+    set_statistic(s->mutable_max_shear_force(), mf);
+    set_statistic(s->mutable_mean_shear_resistance(), msr);
+    set_statistic(s->mutable_max_shear_strength(), mss);
+    set_statistic(s->mutable_breakage_events(), be);
+    s->set_succeeded(static_cast<int>(c.results.size()));
+  }
+
+  // Flattened parameters and the paths that vary across the campaign.
+  std::vector<std::map<std::string, std::string>> flat(cfgs.size());
+  for (std::size_t i = 0; i < cfgs.size(); ++i) {
+    try {
+      flatten(json::parse(cfgs[i].parameters_json), "", flat[i]);
+    } catch (const json::exception&) {
+      flat[i].clear();
+    }
+  }
+  std::set<std::string> varying;
+  for (std::size_t i = 1; i < cfgs.size(); ++i) {
+    for (const auto& [path, value] : flat[i]) {
+      auto it = flat[0].find(path);
+      if (it == flat[0].end() || it->second != value) varying.insert(path);
+    }
+  }
+  const std::vector<std::string> quantities = {"mean_shear_resistance", "max_shear_strength"};
+
+  // Mohr-Coulomb: τ = c_R + P tan φ_R over every succeeded run of the group.
+  for (const Group& g : group_by(cfgs, flat, varying, kPressurePath)) {
+    for (const std::string& qn : quantities) {
+      std::vector<double> p, tau;
+      std::unordered_set<std::string> seen;
+      std::set<double> pressures;
+      for (std::size_t i : g.members) {
+        for (const auto& [id, r] : cfgs[i].results) {
+          if (!seen.insert(id).second) continue;
+          const double y = quantity(r, qn);
+          if (!std::isfinite(y) || !std::isfinite(cfgs[i].pressure)) continue;
+          p.push_back(cfgs[i].pressure);
+          tau.push_back(y);
+          pressures.insert(cfgs[i].pressure);
+        }
+      }
+      if (p.size() < 3 || pressures.size() < 2) continue;
+      try {
+        const MohrCoulombFit f = fit_mohr_coulomb(p, tau);
+        v1::MohrCoulombFit* m = out.add_mohr_coulomb();
+        m->set_key(g.label);
+        m->set_quantity(qn);
+        m->set_points(static_cast<int>(f.point_count));
+        m->set_cohesion(f.cohesion);
+        m->set_cohesion_se(f.cohesion_se);
+        m->set_friction_angle(f.friction_angle);
+        m->set_friction_angle_se(f.friction_angle_se);
+        m->set_r_squared(f.r_squared);
+      } catch (const rubble::Error&) {
+        // Not fittable (degenerate points): left out.
+      }
+    }
+  }
+
+  // Strength effect: y(c) = a − (a − b) exp(−c / c0), a = the c = ∞ mean.
+  for (const Group& g : group_by(cfgs, flat, varying, kCohesionPath)) {
+    for (const std::string& qn : quantities) {
+      std::vector<double> inf_values, c, y;
+      std::unordered_set<std::string> seen;
+      std::set<double> cohesions;
+      for (std::size_t i : g.members) {
+        const double ci = cfgs[i].cohesion;
+        for (const auto& [id, r] : cfgs[i].results) {
+          if (!seen.insert(id).second) continue;
+          const double v = quantity(r, qn);
+          if (!std::isfinite(v)) continue;
+          if (std::isinf(ci) && ci > 0) {
+            inf_values.push_back(v);
+          } else if (std::isfinite(ci) && ci > 0) {
+            c.push_back(ci);
+            y.push_back(v);
+            cohesions.insert(ci);
+          }
+        }
+      }
+      if (inf_values.empty() || c.size() < 3 || cohesions.size() < 2) continue;
+      double a = 0.0;
+      for (double v : inf_values) a += v;
+      a /= static_cast<double>(inf_values.size());
+      if (!std::isfinite(a) || a == 0.0) continue;
+      try {
+        const StrengthEffectFit f = fit_strength_effect(c, y, a);
+        v1::StrengthEffectFit* s = out.add_strength_effect();
+        s->set_key(g.label);
+        s->set_quantity(qn);
+        s->set_points(static_cast<int>(f.point_count));
+        s->set_a(f.a);
+        s->set_b(f.b);
+        s->set_b_se(f.b_se);
+        s->set_c0(f.c0);
+        s->set_c0_se(f.c0_se);
+        s->set_converged(f.converged);
+        for (std::size_t k = 0; k < c.size(); ++k) {
+          s->add_cohesion(c[k]);
+          s->add_normalised(y[k] / a);
+        }
+      } catch (const rubble::Error&) {
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace rubble::service

@@ -1,0 +1,393 @@
+#include "services.hpp"
+
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <chrono>
+#include <cstring>
+#include <thread>
+#include <vector>
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include "analysis.hpp"
+#include "rubble/sha256.hpp"
+#include "status.hpp"
+
+namespace rubble::service {
+
+namespace fs = std::filesystem;
+using grpc::Status;
+using grpc::StatusCode;
+
+namespace {
+
+// Auth, then the body; every exception becomes a status in to_status. INTERNAL is logged.
+template <class F>
+Status guarded(ServiceContext& c, grpc::ServerContext* ctx, Role role, const char* service, const char* method,
+               F&& body) {
+  Status s = c.auth.check(*ctx, role, service);
+  if (!s.ok()) {
+    spdlog::warn("{}/{} from {}: {}", service, method, ctx->peer(), s.error_message());
+    return s;
+  }
+  try {
+    body();
+    return Status::OK;
+  } catch (...) {
+    Status st = to_status(std::current_exception());
+    if (st.error_code() == StatusCode::INTERNAL || st.error_code() == StatusCode::DATA_LOSS)
+      spdlog::error("{}/{}: {}: {}", service, method, code_name(st.error_code()), st.error_message());
+    return st;
+  }
+}
+
+[[noreturn]] void invalid(const std::string& m) { throw ServiceError(StatusCode::INVALID_ARGUMENT, m); }
+
+void require_id(const std::string& value, const char* field) {
+  if (value.empty()) invalid(fmt::format("{} is empty", field));
+  if (value.size() > 128) invalid(fmt::format("{} is {} bytes long; ids are at most 128", field, value.size()));
+}
+
+int page_size(int requested, int default_size, int max_size) {
+  if (requested < 0) invalid(fmt::format("page_size = {} is negative; give 0 (default {}) to {}", requested, default_size, max_size));
+  if (requested > max_size) invalid(fmt::format("page_size = {} is more than the limit of {}", requested, max_size));
+  return requested == 0 ? default_size : requested;
+}
+
+bool is_hex_id(const std::string& s) {
+  if (s.empty() || s.size() > 128) return false;
+  for (char ch : s)
+    if (!((ch >= '0' && ch <= '9') || (ch >= 'a' && ch <= 'f'))) return false;
+  return true;
+}
+
+// Streams a stored artifact in chunks of at most `chunk` bytes.
+void stream_file(const ArtifactInfo& a, grpc::ServerContext* ctx, grpc::ServerWriter<v1::ArtifactChunk>* writer,
+                 std::size_t chunk) {
+  const int fd = ::open(a.path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0)
+    throw ServiceError(StatusCode::DATA_LOSS, fmt::format("artifact file {} cannot be read: {}", a.path.string(), std::strerror(errno)));
+  struct Closer {
+    int fd;
+    ~Closer() { ::close(fd); }
+  } closer{fd};
+  const off_t size = ::lseek(fd, 0, SEEK_END);
+  ::lseek(fd, 0, SEEK_SET);
+  if (size < 0 || static_cast<std::uint64_t>(size) != a.size)
+    throw ServiceError(StatusCode::DATA_LOSS, fmt::format("artifact file {} has {} bytes, {} were stored", a.path.string(), size, a.size));
+  std::vector<char> buf(chunk);
+  std::uint64_t offset = 0;
+  do {
+    if (ctx->IsCancelled()) throw ServiceError(StatusCode::CANCELLED, "the client cancelled the download");
+    std::size_t got = 0;
+    while (got < chunk && offset + got < a.size) {
+      const ssize_t n = ::read(fd, buf.data() + got, chunk - got);
+      if (n < 0 && errno == EINTR) continue;
+      if (n <= 0) throw ServiceError(StatusCode::DATA_LOSS, fmt::format("reading {} failed", a.path.string()));
+      got += static_cast<std::size_t>(n);
+    }
+    v1::ArtifactChunk msg;
+    msg.set_data(buf.data(), got);
+    msg.set_offset(offset);
+    msg.set_total_size(a.size);
+    msg.set_sha256(a.sha256);
+    if (!writer->Write(msg)) throw ServiceError(StatusCode::CANCELLED, "the client went away during the download");
+    offset += got;
+  } while (offset < a.size);
+}
+
+}  // namespace
+
+// ================================ CampaignService =============================================
+
+Status CampaignServiceImpl::SubmitCampaign(grpc::ServerContext* ctx, const v1::SubmitCampaignRequest* req,
+                                           v1::SubmitCampaignResponse* resp) {
+  return guarded(c_, ctx, Role::client, "CampaignService", "SubmitCampaign", [&] {
+    const auto t0 = std::chrono::steady_clock::now();
+    NewCampaign nc;
+    try {
+      nc = prepare_campaign(req->spec(), c_.store.options().default_max_attempts, c_.limits);
+    } catch (const ServiceError& e) {
+      spdlog::info("submission '{:.80}' rejected: {}", req->spec().name(), e.what());
+      throw;
+    }
+    SubmitOutcome o = c_.store.submit(nc);
+    *resp->mutable_campaign() = o.campaign;
+    resp->set_created(o.created);
+    resp->set_new_runs(o.new_runs);
+    const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    spdlog::info("campaign {} '{}' {}: {} configurations x {} seeds, {} packings, {} new runs ({:.0f} ms)", nc.id,
+                 nc.name, o.created ? "submitted" : "resubmitted (already stored)", nc.configurations.size(),
+                 nc.packing_seed_count, nc.packings.size(), o.new_runs, ms);
+  });
+}
+
+Status CampaignServiceImpl::GetCampaign(grpc::ServerContext* ctx, const v1::GetCampaignRequest* req, v1::Campaign* resp) {
+  return guarded(c_, ctx, Role::client, "CampaignService", "GetCampaign", [&] {
+    require_id(req->id(), "id");
+    *resp = c_.store.campaign(req->id());
+  });
+}
+
+Status CampaignServiceImpl::ListCampaigns(grpc::ServerContext* ctx, const v1::ListCampaignsRequest* req,
+                                          v1::ListCampaignsResponse* resp) {
+  return guarded(c_, ctx, Role::client, "CampaignService", "ListCampaigns", [&] {
+    const int n = page_size(req->page_size(), 50, c_.max_page_size);
+    CampaignPage page = c_.store.list_campaigns(n, req->page_token());
+    for (auto& c : page.campaigns) *resp->add_campaigns() = std::move(c);
+    resp->set_next_page_token(page.next_page_token);
+  });
+}
+
+Status CampaignServiceImpl::CancelCampaign(grpc::ServerContext* ctx, const v1::CancelCampaignRequest* req,
+                                           v1::Campaign* resp) {
+  return guarded(c_, ctx, Role::client, "CampaignService", "CancelCampaign", [&] {
+    require_id(req->id(), "id");
+    *resp = c_.store.cancel_campaign(req->id());
+  });
+}
+
+Status CampaignServiceImpl::WatchCampaign(grpc::ServerContext* ctx, const v1::WatchCampaignRequest* req,
+                                          grpc::ServerWriter<v1::CampaignProgress>* writer) {
+  return guarded(c_, ctx, Role::client, "CampaignService", "WatchCampaign", [&] {
+    require_id(req->id(), "id");
+    int interval = req->interval_ms();
+    if (interval == 0) interval = 1000;
+    if (interval < 100 || interval > 60000)
+      invalid(fmt::format("interval_ms = {} is outside the allowed range [100, 60000] ms (0 = 1000)", req->interval_ms()));
+    while (true) {
+      v1::CampaignProgress p;
+      *p.mutable_campaign() = c_.store.campaign(req->id());
+      const v1::Campaign& c = p.campaign();
+      const std::int64_t created_ms = c.created().seconds() * 1000 + c.created().nanos() / 1000000;
+      const double hours = std::max(1e-9, static_cast<double>(now_ms() - created_ms) / 3.6e6);
+      const auto finished = c.shear_runs().succeeded() + c.shear_runs().failed() + c.packings().succeeded() +
+                            c.packings().failed();
+      const auto remaining = c.shear_runs().waiting() + c.shear_runs().queued() + c.shear_runs().running() +
+                             c.packings().waiting() + c.packings().queued() + c.packings().running();
+      const double rate = static_cast<double>(finished) / hours;
+      p.set_runs_per_hour(rate);
+      p.set_eta_seconds(remaining == 0 ? 0.0 : rate > 0 ? static_cast<double>(remaining) / rate * 3600.0 : -1.0);
+      if (!writer->Write(p)) return;  // the client went away
+      if (c.state() != v1::CAMPAIGN_STATE_ACTIVE) return;
+      const auto until = std::chrono::steady_clock::now() + std::chrono::milliseconds(interval);
+      while (std::chrono::steady_clock::now() < until) {
+        if (ctx->IsCancelled()) return;
+        if (c_.shutting_down.load()) throw ServiceError(StatusCode::UNAVAILABLE, "the server is shutting down");
+        std::this_thread::sleep_for(std::chrono::milliseconds(std::min(50, interval)));
+      }
+    }
+  });
+}
+
+Status CampaignServiceImpl::GetAnalysis(grpc::ServerContext* ctx, const v1::GetAnalysisRequest* req,
+                                        v1::CampaignAnalysis* resp) {
+  return guarded(c_, ctx, Role::client, "CampaignService", "GetAnalysis", [&] {
+    require_id(req->id(), "id");
+    *resp = analyse(req->id(), c_.store.analysis_input(req->id()));
+  });
+}
+
+// ================================ RunService ===================================================
+
+Status RunServiceImpl::GetRun(grpc::ServerContext* ctx, const v1::GetRunRequest* req, v1::Run* resp) {
+  return guarded(c_, ctx, Role::client, "RunService", "GetRun", [&] {
+    require_id(req->id(), "id");
+    *resp = c_.store.run(req->id());
+  });
+}
+
+Status RunServiceImpl::ListRuns(grpc::ServerContext* ctx, const v1::ListRunsRequest* req, v1::ListRunsResponse* resp) {
+  return guarded(c_, ctx, Role::client, "RunService", "ListRuns", [&] {
+    RunFilter f;
+    f.page_size = page_size(req->page_size(), 100, c_.max_page_size);
+    if (!v1::RunState_IsValid(req->state())) invalid(fmt::format("state = {} is not a RunState", static_cast<int>(req->state())));
+    if (!v1::JobKind_IsValid(req->kind())) invalid(fmt::format("kind = {} is not a JobKind", static_cast<int>(req->kind())));
+    if (req->campaign_id().size() > 128) invalid("campaign_id is longer than 128 bytes");
+    if (req->configuration().size() > 1000) invalid("configuration is longer than 1000 bytes");
+    f.campaign_id = req->campaign_id();
+    f.state = req->state();
+    f.kind = req->kind();
+    f.configuration = req->configuration();
+    f.page_token = req->page_token();
+    RunPage page = c_.store.list_runs(f);
+    for (auto& r : page.runs) *resp->add_runs() = std::move(r);
+    resp->set_next_page_token(page.next_page_token);
+    resp->set_total_size(page.total_size);
+  });
+}
+
+Status RunServiceImpl::CancelRun(grpc::ServerContext* ctx, const v1::CancelRunRequest* req, v1::Run* resp) {
+  return guarded(c_, ctx, Role::client, "RunService", "CancelRun", [&] {
+    require_id(req->id(), "id");
+    *resp = c_.store.cancel_run(req->id());
+  });
+}
+
+Status RunServiceImpl::DownloadArtifact(grpc::ServerContext* ctx, const v1::DownloadArtifactRequest* req,
+                                        grpc::ServerWriter<v1::ArtifactChunk>* writer) {
+  return guarded(c_, ctx, Role::client, "RunService", "DownloadArtifact", [&] {
+    require_id(req->run_id(), "run_id");
+    stream_file(c_.store.artifact(req->run_id()), ctx, writer, c_.max_chunk_bytes);
+  });
+}
+
+// ================================ WorkerService ================================================
+
+Status WorkerServiceImpl::Lease(grpc::ServerContext* ctx, const v1::LeaseRequest* req, v1::LeaseResponse* resp) {
+  return guarded(c_, ctx, Role::worker, "WorkerService", "Lease", [&] {
+    if (req->worker().size() > 200) invalid(fmt::format("worker is {} bytes long, more than the limit of 200", req->worker().size()));
+    std::vector<v1::JobKind> kinds;
+    for (int i = 0; i < req->kinds_size(); ++i) {
+      const int k = req->kinds(i);
+      if (k != v1::JOB_KIND_PACKING && k != v1::JOB_KIND_SHEAR)
+        invalid(fmt::format("kinds[{}] = {} is not JOB_KIND_PACKING (1) or JOB_KIND_SHEAR (2); leave kinds empty for any", i, k));
+      kinds.push_back(static_cast<v1::JobKind>(k));
+    }
+    const std::string worker = req->worker().empty() ? ctx->peer() : req->worker();
+    LeaseOutcome o = c_.store.lease(worker, kinds);
+    resp->set_granted(o.granted);
+    resp->set_lease_seconds(c_.store.options().lease_seconds);
+    if (!o.granted) return;
+    *resp->mutable_job() = o.job;
+    resp->set_lease_id(o.lease_id);
+    set_timestamp(resp->mutable_expires(), o.expires_ms);
+    spdlog::info("leased {} run {} (attempt {}) to {}", o.job.kind() == v1::JOB_KIND_PACKING ? "packing" : "shear",
+                 o.job.run_id(), o.job.attempt(), worker);
+  });
+}
+
+Status WorkerServiceImpl::Heartbeat(grpc::ServerContext* ctx, const v1::HeartbeatRequest* req, v1::HeartbeatResponse* resp) {
+  return guarded(c_, ctx, Role::worker, "WorkerService", "Heartbeat", [&] {
+    require_id(req->run_id(), "run_id");
+    require_id(req->lease_id(), "lease_id");
+    HeartbeatOutcome o = c_.store.heartbeat(req->run_id(), req->lease_id(), req->has_progress() ? &req->progress() : nullptr);
+    set_timestamp(resp->mutable_expires(), o.expires_ms);
+    resp->set_cancel_requested(o.cancel_requested);
+  });
+}
+
+Status WorkerServiceImpl::DownloadPacking(grpc::ServerContext* ctx, const v1::DownloadPackingRequest* req,
+                                          grpc::ServerWriter<v1::ArtifactChunk>* writer) {
+  return guarded(c_, ctx, Role::worker, "WorkerService", "DownloadPacking", [&] {
+    require_id(req->lease_id(), "lease_id");
+    require_id(req->packing_id(), "packing_id");
+    stream_file(c_.store.packing_for_lease(req->lease_id(), req->packing_id()), ctx, writer, c_.max_chunk_bytes);
+  });
+}
+
+Status WorkerServiceImpl::Complete(grpc::ServerContext* ctx, grpc::ServerReader<v1::CompleteRequest>* reader,
+                                   v1::CompleteResponse* resp) {
+  return guarded(c_, ctx, Role::worker, "WorkerService", "Complete", [&] {
+    v1::CompleteRequest msg;
+    if (!reader->Read(&msg)) invalid("empty Complete stream: the first message must be the header");
+    if (msg.part_case() != v1::CompleteRequest::kHeader) invalid("the first Complete message must be the header");
+    const v1::CompleteHeader header = msg.header();
+    require_id(header.run_id(), "header.run_id");
+    require_id(header.lease_id(), "header.lease_id");
+    v1::RunResult result = header.result();
+    std::string declared_sha = result.artifact_sha256();
+    for (char& ch : declared_sha)
+      if (ch >= 'A' && ch <= 'F') ch = static_cast<char>(ch - 'A' + 'a');
+    if (declared_sha.size() != 64 || !is_hex_id(declared_sha))
+      invalid(fmt::format("header.result.artifact_sha256 = '{:.80}' is not 64 hex digits", result.artifact_sha256()));
+    result.set_artifact_sha256(declared_sha);
+    const std::uint64_t declared_size = result.artifact_size();
+    if (declared_size > c_.max_upload_bytes)
+      throw ServiceError(StatusCode::RESOURCE_EXHAUSTED,
+                         fmt::format("header.result.artifact_size = {} bytes is more than the upload limit of {} bytes",
+                                     declared_size, c_.max_upload_bytes));
+    // Stale leases are turned away before any byte is stored.
+    c_.store.check_lease(header.run_id(), header.lease_id());
+    if (!is_hex_id(header.run_id())) invalid("header.run_id is not a run id");
+
+    static std::atomic<std::uint64_t> upload_counter{0};
+    const fs::path tmp = c_.store.artifacts_dir() / fmt::format("{}.{}.{}.tmp", header.run_id(), now_ms(),
+                                                                upload_counter.fetch_add(1));
+    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+    if (fd < 0) throw ServiceError(StatusCode::INTERNAL, fmt::format("cannot create {}: {}", tmp.string(), std::strerror(errno)));
+    struct Cleanup {
+      int fd;
+      fs::path path;
+      bool keep = false;
+      ~Cleanup() {
+        if (fd >= 0) ::close(fd);
+        std::error_code ec;
+        if (!keep) fs::remove(path, ec);
+      }
+    } cleanup{fd, tmp};
+
+    Sha256 hash;
+    std::uint64_t received = 0;
+    const auto extend_every = std::chrono::milliseconds(std::max(1000, c_.store.options().lease_seconds * 1000 / 3));
+    auto last_extend = std::chrono::steady_clock::now();
+    while (reader->Read(&msg)) {
+      if (msg.part_case() != v1::CompleteRequest::kChunk) invalid("a second header in the Complete stream: after the header, only chunks");
+      const std::string& data = msg.chunk();
+      if (data.size() > c_.max_chunk_bytes)
+        invalid(fmt::format("a chunk of {} bytes is more than the limit of {} bytes", data.size(), c_.max_chunk_bytes));
+      if (received + data.size() > declared_size)
+        invalid(fmt::format("more bytes than header.result.artifact_size = {} (received {} so far)", declared_size,
+                            received + data.size()));
+      std::size_t done = 0;
+      while (done < data.size()) {
+        const ssize_t n = ::write(fd, data.data() + done, data.size() - done);
+        if (n < 0 && errno == EINTR) continue;
+        if (n < 0) throw ServiceError(StatusCode::INTERNAL, fmt::format("writing the upload failed: {}", std::strerror(errno)));
+        done += static_cast<std::size_t>(n);
+      }
+      hash.update(data.data(), data.size());
+      received += data.size();
+      // A long upload keeps its lease alive.
+      if (std::chrono::steady_clock::now() - last_extend > extend_every) {
+        c_.store.heartbeat(header.run_id(), header.lease_id(), nullptr);
+        last_extend = std::chrono::steady_clock::now();
+      }
+    }
+    if (ctx->IsCancelled()) throw ServiceError(StatusCode::CANCELLED, "the worker cancelled the upload");
+    if (received != declared_size)
+      invalid(fmt::format("received {} bytes but header.result.artifact_size = {}; nothing stored", received, declared_size));
+    const std::string actual = hash.hex_digest();
+    if (actual != declared_sha)
+      throw ServiceError(StatusCode::DATA_LOSS,
+                         fmt::format("the uploaded bytes have sha256 {} but header.result.artifact_sha256 = {}; nothing stored",
+                                     actual, declared_sha));
+    if (::fsync(fd) != 0) throw ServiceError(StatusCode::INTERNAL, fmt::format("fsync of the upload failed: {}", std::strerror(errno)));
+    ::close(fd);
+    cleanup.fd = -1;
+    cleanup.keep = true;  // complete() moves or deletes it
+    try {
+      c_.store.complete(header.run_id(), header.lease_id(), result, tmp);
+    } catch (const ServiceError& e) {
+      spdlog::info("result of run {} dropped: {}", header.run_id(), e.what());
+      throw;
+    }
+    resp->set_accepted(true);
+    spdlog::info("run {} completed ({} bytes)", header.run_id(), received);
+  });
+}
+
+Status WorkerServiceImpl::Fail(grpc::ServerContext* ctx, const v1::FailRequest* req, v1::FailResponse* resp) {
+  return guarded(c_, ctx, Role::worker, "WorkerService", "Fail", [&] {
+    require_id(req->run_id(), "run_id");
+    require_id(req->lease_id(), "lease_id");
+    const v1::RunState s = c_.store.fail(req->run_id(), req->lease_id(), req->error(), req->retryable());
+    resp->set_state(s);
+    spdlog::info("run {} failed ({}): now {}: {:.200}", req->run_id(), req->retryable() ? "retryable" : "final",
+                 state_name(s), req->error());
+  });
+}
+
+Status WorkerServiceImpl::Release(grpc::ServerContext* ctx, const v1::ReleaseRequest* req, v1::ReleaseResponse*) {
+  return guarded(c_, ctx, Role::worker, "WorkerService", "Release", [&] {
+    require_id(req->run_id(), "run_id");
+    require_id(req->lease_id(), "lease_id");
+    const v1::RunState s = c_.store.release(req->run_id(), req->lease_id());
+    spdlog::info("run {} released: now {}", req->run_id(), state_name(s));
+  });
+}
+
+}  // namespace rubble::service

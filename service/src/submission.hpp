@@ -1,0 +1,29 @@
+#pragma once
+// CampaignSpec -> validated NewCampaign: limits, names, seeds, every configuration through the
+// wire layer (rubble::wire::to_engine), run and packing identities.
+#include <string>
+
+#include "rubble/shear_box.hpp"
+#include "rubble/v1/rubble.pb.h"
+#include "store.hpp"
+
+namespace rubble::service {
+
+struct Limits {
+  int max_name_length = 200;
+  int max_configurations = 10000;
+  int max_packing_seeds = 100;
+  int max_runs_per_campaign = 100000;
+  int max_attempts = 20;
+  int max_priority = 1000;
+};
+
+// Throws ServiceError(INVALID_ARGUMENT or RESOURCE_EXHAUSTED) naming the configuration, field,
+// value, unit and allowed range.
+NewCampaign prepare_campaign(const v1::CampaignSpec& spec, int default_max_attempts, const Limits& limits = {});
+
+// Identities: the first 128 bits of SHA-256, hex.
+std::string shear_run_id(const std::string& canonical_json);
+std::string packing_id(const std::string& canonical_json);
+
+}  // namespace rubble::service

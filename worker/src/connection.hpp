@@ -1,0 +1,60 @@
+#pragma once
+// What the worker and the CLI client share about talking to the server: the channel (plain or
+// TLS), the bearer token every call carries, readable names of gRPC status codes, and receiving
+// an ArtifactChunk stream into a file that is verified (offsets, size, SHA-256) before it
+// appears under its name.
+#include <chrono>
+#include <functional>
+#include <memory>
+#include <string>
+
+#include <grpcpp/grpcpp.h>
+
+#include "rubble/v1/rubble.grpc.pb.h"
+
+namespace rubble::net {
+
+struct Endpoint {
+  std::string address;     // HOST:PORT
+  std::string token;       // sent as "authorization: Bearer <token>"; empty: no metadata
+  std::string tls_ca_pem;  // root certificates; empty: a plain (insecure) channel
+};
+
+// Reads the token file (surrounding whitespace dropped) and the CA file; either path may be
+// empty. Throws rubble::Error(invalid_input) naming the file when it cannot be read or the token
+// is empty.
+Endpoint make_endpoint(const std::string& address, const std::string& token_file, const std::string& tls_ca_file);
+
+std::shared_ptr<grpc::Channel> make_channel(const Endpoint& endpoint);
+
+// A context carrying the token, with a deadline (zero: none, for long streams).
+std::unique_ptr<grpc::ClientContext> make_context(const Endpoint& endpoint,
+                                                  std::chrono::milliseconds deadline = std::chrono::seconds(30));
+
+// "invalid argument", "unavailable", ...: how the status is named in messages.
+std::string status_name(grpc::StatusCode code);
+
+// Exit statuses of `rubble` and `rubble-worker` that scripts can rely on (docs/client.md).
+enum ExitStatus : int {
+  exit_ok = 0,
+  exit_other = 1,
+  exit_invalid_input = 2,    // a bad file or flag, or the server said INVALID_ARGUMENT
+  exit_not_found = 3,
+  exit_unauthenticated = 4,  // UNAUTHENTICATED or PERMISSION_DENIED
+  exit_unavailable = 5,      // the server cannot be reached
+};
+// The exit status a call that ended with `code` leads to.
+ExitStatus exit_status_of(grpc::StatusCode code);
+
+// True for the codes worth retrying after a pause: the server is down, restarting or overloaded.
+bool is_transient(grpc::StatusCode code);
+
+// Reads every chunk of `reader` into `path`: first into a temporary file beside it, then, once
+// the stream ended OK, the offsets were contiguous and the size and SHA-256 match what the
+// chunks announce, renamed into place. Returns the stream's status, DATA_LOSS for a file that
+// does not verify, INTERNAL when the file cannot be written, CANCELLED when `keep_going`
+// returned false (it is asked before each chunk). Nothing is left behind on failure.
+grpc::Status download_to_file(grpc::ClientContext& context, grpc::ClientReaderInterface<v1::ArtifactChunk>& reader,
+                              const std::string& path, const std::function<bool()>& keep_going = {});
+
+}  // namespace rubble::net

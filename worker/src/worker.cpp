@@ -1,0 +1,329 @@
+#include "worker.hpp"
+
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <thread>
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include "lease_keeper.hpp"
+#include "rubble/error.hpp"
+#include "rubble/sha256.hpp"
+
+namespace rubble::worker {
+namespace {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+using namespace std::chrono_literals;
+
+constexpr std::size_t kChunkBytes = 1 << 20;  // the contract's largest chunk
+constexpr auto kStreamDeadline = std::chrono::minutes(30);
+
+std::string short_id(const std::string& id) { return id.substr(0, 12); }
+
+const char* kind_name(v1::JobKind kind) {
+  switch (kind) {
+    case v1::JOB_KIND_PACKING: return "packing";
+    case v1::JOB_KIND_SHEAR: return "shear run";
+    default: return "job of unknown kind";
+  }
+}
+
+// The files of one job in the work directory, removed when the job ends whatever happened.
+struct JobFiles {
+  JobFiles(const std::string& dir, const std::string& run_id)
+      : artifact(fmt::format("{}/{}.h5", dir, run_id)),
+        xdmf(fmt::format("{}/{}.xdmf", dir, run_id)),
+        packing(fmt::format("{}/{}.packing.h5", dir, run_id)) {}
+  JobFiles(const JobFiles&) = delete;
+  JobFiles& operator=(const JobFiles&) = delete;
+  ~JobFiles() {
+    std::error_code ec;
+    for (const std::string* p : {&artifact, &xdmf, &packing}) fs::remove(*p, ec);
+  }
+  std::string artifact, xdmf, packing;
+};
+
+// A lease that stopped being ours: the server said so, or it no longer knows the lease.
+bool lease_gone(const grpc::Status& s) {
+  return s.error_code() == grpc::StatusCode::ABORTED || s.error_code() == grpc::StatusCode::NOT_FOUND;
+}
+
+std::string describe(const grpc::Status& s) {
+  return fmt::format("{}: {}", net::status_name(s.error_code()), s.error_message());
+}
+
+std::string finish_line(const v1::Job& job, const v1::RunResult& r) {
+  if (job.kind() == v1::JOB_KIND_PACKING)
+    return fmt::format("{} blocks, porosity {:.4f}{}", r.final_particles(), r.porosity(),
+                       r.reached_target_porosity() ? "" : " (target not reached)");
+  return fmt::format("S̄ = {:.3f} N, τ̄_R = {:.1f} Pa, {} breakage events", r.window().mean_shear_force(),
+                     r.window().mean_shear_resistance(), r.breakage_events());
+}
+
+}  // namespace
+
+Worker::Worker(Options options, const std::atomic<bool>& stop)
+    : options_(std::move(options)),
+      stop_(stop),
+      channel_(net::make_channel(options_.endpoint)),
+      stub_(v1::WorkerService::NewStub(channel_)) {}
+
+bool Worker::pause(std::chrono::milliseconds d) const {
+  // Short naps, so that a signal is honoured within a tenth of a second.
+  const auto until = Clock::now() + d;
+  while (Clock::now() < until) {
+    if (stop_.load()) return false;
+    std::this_thread::sleep_for(std::min<Clock::duration>(100ms, until - Clock::now()));
+  }
+  return !stop_.load();
+}
+
+template <class Call>
+grpc::Status Worker::with_retries(Call&& call, std::chrono::seconds budget, Retry mode) {
+  const auto start = Clock::now();
+  std::chrono::milliseconds wait = 500ms;
+  for (;;) {
+    grpc::Status status = call();
+    if (status.ok() || !net::is_transient(status.error_code())) return status;
+    if (Clock::now() - start + wait > budget) return status;
+    spdlog::warn("server {} not answering ({}); retrying in {:.1f} s", options_.endpoint.address, describe(status),
+                 std::chrono::duration<double>(wait).count());
+    // The reports that end a job are owed to the server even by a stopping worker (the budget
+    // bounds them); anything else gives way to a signal.
+    if (mode == Retry::until_stopped) {
+      if (!pause(wait)) return status;
+    } else {
+      std::this_thread::sleep_for(wait);
+    }
+    wait = std::min<std::chrono::milliseconds>(wait * 2, 30s);
+  }
+}
+
+ExitStatus Worker::run() {
+  spdlog::info("worker {} polling {} ({} thread{}, work dir {})", options_.name, options_.endpoint.address,
+               options_.threads, options_.threads == 1 ? "" : "s", options_.work_dir);
+  int empty_leases = 0;
+  while (!stop_.load()) {
+    v1::LeaseRequest request;
+    request.set_worker(options_.name);
+    v1::LeaseResponse lease;
+    // A server that is down or restarting is waited for, but not for ever.
+    const grpc::Status status = with_retries(
+        [&] {
+          auto ctx = net::make_context(options_.endpoint);
+          return stub_->Lease(ctx.get(), request, &lease);
+        },
+        options_.give_up, Retry::until_stopped);
+    if (stop_.load()) break;
+    if (!status.ok()) {
+      const auto code = status.error_code();
+      if (code == grpc::StatusCode::UNAUTHENTICATED || code == grpc::StatusCode::PERMISSION_DENIED) {
+        spdlog::error("the server {} refused the worker: {}", options_.endpoint.address, describe(status));
+        return exit_unauthenticated;
+      }
+      if (net::is_transient(code)) {
+        spdlog::error("cannot reach the server at {} for {} s ({}); giving up", options_.endpoint.address,
+                      options_.give_up.count(), describe(status));
+        return exit_unavailable;
+      }
+      spdlog::error("Lease failed: {}", describe(status));
+      return exit_other;
+    }
+    if (!lease.granted()) {
+      if (options_.until_drained && ++empty_leases >= 2) {
+        spdlog::info("nothing left to run; exiting (--until-drained)");
+        return exit_ok;
+      }
+      pause(options_.poll);
+      continue;
+    }
+    empty_leases = 0;
+    if (process(lease) == Outcome::stopped) break;
+  }
+  spdlog::info("worker {} stopped", options_.name);
+  return exit_ok;
+}
+
+Worker::Outcome Worker::process(const v1::LeaseResponse& lease) {
+  const v1::Job& job = lease.job();
+  const std::string id = short_id(job.run_id());
+  spdlog::info("run {}: {} started (seed {}, attempt {})", id, kind_name(job.kind()), job.packing_seed(),
+               job.attempt());
+  // A quarter of the lease: three heartbeats may be lost before it expires.
+  const int lease_seconds = lease.lease_seconds() > 0 ? lease.lease_seconds() : 30;
+  const auto interval = std::max<std::chrono::milliseconds>(250ms, std::chrono::milliseconds(lease_seconds * 250));
+  JobFiles files(options_.work_dir, job.run_id());
+  LeaseKeeper keeper(*stub_, options_.endpoint, lease.lease_id(), job.run_id(), interval);
+  const auto stopped_outcome = [&] { return stop_.load() ? Outcome::stopped : Outcome::done; };
+
+  JobOutput output;
+  try {
+    output = execute(lease, keeper, files.artifact, files.packing);
+  } catch (const Error& e) {
+    if (e.code() == ErrorCode::cancelled) {
+      if (keeper.lease_lost()) {
+        spdlog::warn("run {}: stopped, the lease was lost; nothing sent", id);
+      } else {
+        release(lease);
+        spdlog::info("run {}: stopped ({}); lease released", id,
+                     keeper.cancel_requested() ? "cancelled on the server" : "the worker is stopping");
+      }
+      return stopped_outcome();
+    }
+    // Invalid parameters fail the same way on every attempt; anything else may not.
+    fail(lease, keeper, e.what(), e.code() != ErrorCode::invalid_input);
+    return stopped_outcome();
+  } catch (const std::exception& e) {
+    fail(lease, keeper, e.what(), true);
+    return stopped_outcome();
+  }
+  if (keeper.lease_lost()) {
+    spdlog::warn("run {}: finished, but the lease was lost meanwhile; result dropped", id);
+  } else if (keeper.cancel_requested()) {
+    release(lease);
+    spdlog::info("run {}: finished, but it was cancelled on the server; lease released", id);
+  } else {
+    complete(lease, output, keeper);
+  }
+  return stopped_outcome();
+}
+
+JobOutput Worker::execute(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& artifact_path,
+                          const std::string& packing_path) {
+  const v1::Job& job = lease.job();
+  const ProgressCallback progress = [&](const Progress& p) {
+    keeper.report(p);
+    return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost();
+  };
+  switch (job.kind()) {
+    case v1::JOB_KIND_PACKING:
+      return run_packing_job(job.parameters_json(), options_.threads, artifact_path, progress);
+    case v1::JOB_KIND_SHEAR:
+      fetch_packing(lease, keeper, packing_path);
+      return run_shear_job(job.parameters_json(), packing_path, options_.threads, artifact_path, progress);
+    default:
+      throw Error(ErrorCode::invalid_input, fmt::format("the server leased a job of unknown kind {}",
+                                                        static_cast<int>(job.kind())));
+  }
+}
+
+void Worker::fetch_packing(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& path) {
+  const v1::Job& job = lease.job();
+  if (job.packing_id().empty())
+    throw Error(ErrorCode::invalid_input, "the shear run names no packing (packing_id is empty)");
+  v1::DownloadPackingRequest request;
+  request.set_lease_id(lease.lease_id());
+  request.set_packing_id(job.packing_id());
+  const auto keep_going = [&] { return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost(); };
+  const grpc::Status status = with_retries(
+      [&] {
+        auto ctx = net::make_context(options_.endpoint, kStreamDeadline);
+        auto reader = stub_->DownloadPacking(ctx.get(), request);
+        return net::download_to_file(*ctx, *reader, path, keep_going);
+      },
+      options_.give_up, Retry::until_stopped);
+  if (status.ok()) return;
+  if (!keep_going()) throw Error(ErrorCode::cancelled, "stopped while downloading the packing");
+  if (status.error_code() == grpc::StatusCode::ABORTED) {
+    keeper.mark_lost();
+    throw Error(ErrorCode::cancelled, "the lease was lost while downloading the packing");
+  }
+  throw Error(ErrorCode::io, fmt::format("downloading packing {}: {}", short_id(job.packing_id()), describe(status)));
+}
+
+void Worker::complete(const v1::LeaseResponse& lease, JobOutput& output, LeaseKeeper& keeper) {
+  const v1::Job& job = lease.job();
+  const std::string id = short_id(job.run_id());
+  v1::RunResult& result = output.result;
+  result.set_artifact_size(fs::file_size(output.artifact_path));
+  result.set_artifact_sha256(sha256_file_hex(output.artifact_path));
+  result.set_worker(options_.name);
+
+  v1::CompleteResponse response;
+  const grpc::Status status = with_retries(
+      [&] {
+        auto ctx = net::make_context(options_.endpoint, kStreamDeadline);
+        auto writer = stub_->Complete(ctx.get(), &response);
+        v1::CompleteRequest message;
+        v1::CompleteHeader& header = *message.mutable_header();
+        header.set_lease_id(lease.lease_id());
+        header.set_run_id(job.run_id());
+        *header.mutable_result() = result;
+        bool ok = writer->Write(message);
+        std::ifstream in(output.artifact_path, std::ios::binary);
+        std::string buffer(kChunkBytes, '\0');
+        while (ok && in) {
+          in.read(buffer.data(), static_cast<std::streamsize>(buffer.size()));
+          const auto n = static_cast<std::size_t>(in.gcount());
+          if (n == 0) break;
+          message.set_chunk(buffer.data(), n);
+          ok = writer->Write(message);
+        }
+        if (ok) writer->WritesDone();
+        return writer->Finish();
+      },
+      options_.give_up, Retry::even_when_stopping);
+  if (status.ok() && response.accepted()) {
+    spdlog::info("run {}: {} succeeded in {:.1f} s: {}", id, kind_name(job.kind()), result.wall_time(),
+                 finish_line(job, result));
+  } else if (status.ok()) {
+    spdlog::warn("run {}: the server did not accept the result", id);
+  } else if (lease_gone(status)) {
+    keeper.mark_lost();
+    spdlog::warn("run {}: the lease was lost before the result was stored ({}); result dropped", id,
+                 describe(status));
+  } else {
+    spdlog::error("run {}: the server refused the result ({})", id, describe(status));
+    fail(lease, keeper, fmt::format("the server refused the result: {}", describe(status)), true);
+  }
+}
+
+void Worker::fail(const v1::LeaseResponse& lease, const LeaseKeeper& keeper, const std::string& error,
+                  bool retryable) {
+  const std::string id = short_id(lease.job().run_id());
+  if (keeper.lease_lost()) {
+    spdlog::warn("run {}: failed ({}), but the lease was lost meanwhile; nothing sent", id, error);
+    return;
+  }
+  v1::FailRequest request;
+  request.set_lease_id(lease.lease_id());
+  request.set_run_id(lease.job().run_id());
+  request.set_error(error);
+  request.set_retryable(retryable);
+  v1::FailResponse response;
+  const grpc::Status status = with_retries(
+      [&] {
+        auto ctx = net::make_context(options_.endpoint);
+        return stub_->Fail(ctx.get(), request, &response);
+      },
+      std::chrono::seconds(60), Retry::even_when_stopping);
+  if (!status.ok()) {
+    spdlog::error("run {}: failed ({}), and reporting it failed too ({})", id, error, describe(status));
+    return;
+  }
+  spdlog::error("run {}: failed{}: {} (now {})", id, retryable ? "" : " for good", error,
+                v1::RunState_Name(response.state()));
+}
+
+void Worker::release(const v1::LeaseResponse& lease) {
+  v1::ReleaseRequest request;
+  request.set_lease_id(lease.lease_id());
+  request.set_run_id(lease.job().run_id());
+  v1::ReleaseResponse response;
+  // Short: a worker asked to stop should stop; an unreleased lease just expires.
+  const grpc::Status status = with_retries(
+      [&] {
+        auto ctx = net::make_context(options_.endpoint, std::chrono::seconds(5));
+        return stub_->Release(ctx.get(), request, &response);
+      },
+      std::chrono::seconds(10), Retry::even_when_stopping);
+  if (!status.ok() && !lease_gone(status))
+    spdlog::warn("run {}: releasing the lease failed ({}); it will expire on the server",
+                 short_id(lease.job().run_id()), describe(status));
+}
+
+}  // namespace rubble::worker
