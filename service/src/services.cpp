@@ -358,9 +358,11 @@ Status WorkerServiceImpl::Complete(grpc::ServerContext* ctx, grpc::ServerReader<
     if (::fsync(fd) != 0) throw ServiceError(StatusCode::INTERNAL, fmt::format("fsync of the upload failed: {}", std::strerror(errno)));
     ::close(fd);
     cleanup.fd = -1;
-    cleanup.keep = true;  // complete() moves or deletes it
+    cleanup.keep = true;  // store_upload() moves it, complete() records or deletes it
+    if (!is_hex_id(header.lease_id())) invalid("header.lease_id is not a lease id");
+    const fs::path stored = c_.store.store_upload(tmp, header.run_id(), header.lease_id());
     try {
-      c_.store.complete(header.run_id(), header.lease_id(), result, tmp);
+      c_.store.complete(header.run_id(), header.lease_id(), result, stored);
     } catch (const ServiceError& e) {
       spdlog::info("result of run {} dropped: {}", header.run_id(), e.what());
       throw;

@@ -885,41 +885,42 @@ std::string Store::check_lease(const std::string& run_id, const std::string& lea
 
 void Store::complete(const std::string& run_id, const std::string& lease_id, v1::RunResult result,
                      const fs::path& uploaded) {
+  // The upload arrives under a name of its own lease (<run>.<lease>.h5), already renamed into
+  // place and made durable by store_upload() outside the lock, so the critical section is the
+  // one commit: concurrent completions do not queue behind each other's directory fsync.
   std::lock_guard lock(mutex_);
   const std::int64_t now = now_ms();
-  const fs::path relative = fs::path("artifacts") / (run_id + ".h5");
-  const fs::path final_path = options_.data_dir / relative;
+  const fs::path relative = fs::relative(uploaded, options_.data_dir);
   std::error_code ec;
+  Transaction t(*db_);
   LeaseRow row;
-  {
-    Transaction t(*db_);
-    try {
-      row = require_lease(*db_, run_id, lease_id);
-    } catch (...) {
-      fs::remove(uploaded, ec);
-      throw;
-    }
+  try {
+    row = require_lease(*db_, run_id, lease_id);
     if (result.worker().empty()) result.set_worker(row.worker);
-    fs::rename(uploaded, final_path, ec);
-    if (ec) {
-      fs::remove(uploaded, ec);
-      throw ServiceError(StatusCode::INTERNAL, fmt::format("cannot store the artifact of run {}: {}", run_id, ec.message()));
-    }
-    fsync_dir(final_path.parent_path());
-    try {
-      db_->query(
-             "UPDATE runs SET state = ?2, result_pb = ?3, artifact_path = ?4, artifact_size = ?5, "
-             "artifact_sha256 = ?6, finished = ?7, lease_id = NULL, lease_expires = NULL, error = '' WHERE id = ?1",
-             run_id, kSucceeded, Blob{result.SerializeAsString()}, relative.string(),
-             static_cast<std::int64_t>(result.artifact_size()), result.artifact_sha256(), now)
-          .run();
-      if (row.kind == kPacking) finish_packing_locked(run_id, v1::RUN_STATE_SUCCEEDED, "", now);
-      t.commit();
-    } catch (...) {
-      fs::remove(final_path, ec);
-      throw;
-    }
+    db_->query(
+           "UPDATE runs SET state = ?2, result_pb = ?3, artifact_path = ?4, artifact_size = ?5, "
+           "artifact_sha256 = ?6, finished = ?7, lease_id = NULL, lease_expires = NULL, error = '' WHERE id = ?1",
+           run_id, kSucceeded, Blob{result.SerializeAsString()}, relative.string(),
+           static_cast<std::int64_t>(result.artifact_size()), result.artifact_sha256(), now)
+        .run();
+    if (row.kind == kPacking) finish_packing_locked(run_id, v1::RUN_STATE_SUCCEEDED, "", now);
+    t.commit();
+  } catch (...) {
+    fs::remove(uploaded, ec);  // a stale or failed completion leaves nothing behind
+    throw;
   }
+}
+
+fs::path Store::store_upload(const fs::path& tmp, const std::string& run_id, const std::string& lease_id) const {
+  const fs::path final_path = artifacts_dir() / (run_id + "." + lease_id + ".h5");
+  std::error_code ec;
+  fs::rename(tmp, final_path, ec);
+  if (ec) {
+    fs::remove(tmp, ec);
+    throw ServiceError(StatusCode::INTERNAL, fmt::format("cannot store the artifact of run {}: {}", run_id, ec.message()));
+  }
+  fsync_dir(final_path.parent_path());
+  return final_path;
 }
 
 v1::RunState Store::fail(const std::string& run_id, const std::string& lease_id, const std::string& error,

@@ -151,9 +151,13 @@ class Store {
   ArtifactInfo packing_for_lease(const std::string& lease_id, const std::string& packing_id);
   // The worker's name for a current lease (ABORTED when stale), before an upload starts.
   std::string check_lease(const std::string& run_id, const std::string& lease_id);
-  // Moves `uploaded` (size and checksum already verified, fsynced) to artifacts/<run>.h5 and
-  // stores the result, in one transaction with the lease check. Stale lease: the file is
-  // deleted and ServiceError(ABORTED) thrown.
+  // Records the result and `uploaded` (stored by store_upload: verified, durable) in one
+  // transaction with the lease check. Stale lease: the file is deleted and
+  // ServiceError(ABORTED) thrown.
+  // Renames a fully written, fsynced upload to its lease's own name in artifacts/ and makes
+  // the rename durable; complete() then records it (or deletes it when the lease is stale).
+  std::filesystem::path store_upload(const std::filesystem::path& tmp, const std::string& run_id,
+                                     const std::string& lease_id) const;
   void complete(const std::string& run_id, const std::string& lease_id, v1::RunResult result,
                 const std::filesystem::path& uploaded);
   v1::RunState fail(const std::string& run_id, const std::string& lease_id, const std::string& error,

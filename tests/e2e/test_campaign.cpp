@@ -142,7 +142,8 @@ TEST(Demo, IsSmall) {
   for (const auto& conf : c.spec.configurations()) {
     const rubble::ShearRunParams p = engine_of(conf);
     EXPECT_EQ(p.packing.size_class, "large");
-    EXPECT_EQ(p.fidelity.preset, "smoke");
+    EXPECT_EQ(p.fidelity.preset, "smoke+custom");  // the preset with δ_max = 10 cm
+    EXPECT_EQ(p.fidelity.max_shear_displacement, 0.1);
   }
 }
 

@@ -81,7 +81,9 @@ def test_stale_lease_after_expiry(tmp, servers):
     r = svc.get_run(s, la.job.run_id)
     assert r.state == pb.RUN_STATE_SUCCEEDED and r.result.worker == "fast" and r.attempts == 2
     assert svc.download_artifact(s, r.id)[0] == fast
-    assert os.listdir(os.path.join(s.data_dir, "artifacts")) == [r.id + ".h5"]
+    # exactly one artifact: the accepted lease's (<run>.<lease>.h5); the stale one left nothing
+    stored = os.listdir(os.path.join(s.data_dir, "artifacts"))
+    assert len(stored) == 1 and stored[0].startswith(r.id + ".") and stored[0].endswith(".h5"), stored
 
 
 def test_heartbeat_keeps_lease(tmp, servers):
