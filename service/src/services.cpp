@@ -109,6 +109,7 @@ Status CampaignServiceImpl::SubmitCampaign(grpc::ServerContext* ctx, const v1::S
     const auto t0 = std::chrono::steady_clock::now();
     NewCampaign nc;
     try {
+      reject_unknown_fields(*req, "");
       nc = prepare_campaign(req->spec(), c_.store.options().default_max_attempts, c_.limits);
     } catch (const ServiceError& e) {
       spdlog::info("submission '{:.80}' rejected: {}", req->spec().name(), e.what());
@@ -202,6 +203,7 @@ Status RunServiceImpl::GetRun(grpc::ServerContext* ctx, const v1::GetRunRequest*
 
 Status RunServiceImpl::ListRuns(grpc::ServerContext* ctx, const v1::ListRunsRequest* req, v1::ListRunsResponse* resp) {
   return guarded(c_, ctx, Role::client, "RunService", "ListRuns", [&] {
+    reject_unknown_fields(*req, "");  // an unknown filter must not silently widen the listing
     RunFilter f;
     f.page_size = page_size(req->page_size(), 100, c_.max_page_size);
     if (!v1::RunState_IsValid(req->state())) invalid(fmt::format("state = {} is not a RunState", static_cast<int>(req->state())));

@@ -1,5 +1,8 @@
 #include "submission.hpp"
 
+#include <google/protobuf/descriptor.h>
+#include <google/protobuf/unknown_field_set.h>
+
 #include <unordered_map>
 #include <unordered_set>
 
@@ -56,7 +59,31 @@ std::string with_context(const std::string& message, const std::string& name, st
 std::string shear_run_id(const std::string& canonical_json) { return id_of("shear", canonical_json); }
 std::string packing_id(const std::string& canonical_json) { return id_of("packing", canonical_json); }
 
+// Fields this server does not know (a client built from a newer contract, or a typo'd field
+// number) would be dropped silently, and a run would quietly use a default instead: refused,
+// naming where they are.
+void reject_unknown_fields(const google::protobuf::Message& m, const std::string& path) {
+  const google::protobuf::Reflection& r = *m.GetReflection();
+  const google::protobuf::UnknownFieldSet& unknown = r.GetUnknownFields(m);
+  if (!unknown.empty())
+    invalid(fmt::format("{} has a field this server does not know (field number {}); nothing was stored",
+                        path.empty() ? std::string("the request") : path, unknown.field(0).number()));
+  std::vector<const google::protobuf::FieldDescriptor*> fields;
+  r.ListFields(m, &fields);
+  for (const auto* f : fields) {
+    if (f->cpp_type() != google::protobuf::FieldDescriptor::CPPTYPE_MESSAGE) continue;
+    const std::string sub = path.empty() ? std::string(f->name()) : path + "." + std::string(f->name());
+    if (f->is_repeated()) {
+      for (int i = 0; i < r.FieldSize(m, f); ++i)
+        reject_unknown_fields(r.GetRepeatedMessage(m, f, i), fmt::format("{}[{}]", sub, i));
+    } else {
+      reject_unknown_fields(r.GetMessage(m, f), sub);
+    }
+  }
+}
+
 NewCampaign prepare_campaign(const v1::CampaignSpec& spec_in, int default_max_attempts, const Limits& limits) {
+  reject_unknown_fields(spec_in, "spec");
   const auto n_cfg = static_cast<std::size_t>(spec_in.configurations_size());
   const auto n_seed = static_cast<std::size_t>(spec_in.packing_seeds_size());
 

@@ -22,6 +22,10 @@ struct Limits {
 // value, unit and allowed range.
 NewCampaign prepare_campaign(const v1::CampaignSpec& spec, int default_max_attempts, const Limits& limits = {});
 
+// INVALID_ARGUMENT when `m` or any message inside it carries fields this server does not know
+// (they would be dropped silently); `path` names `m` in the message ("" = the request).
+void reject_unknown_fields(const google::protobuf::Message& m, const std::string& path);
+
 // Identities: the first 128 bits of SHA-256, hex.
 std::string shear_run_id(const std::string& canonical_json);
 std::string packing_id(const std::string& canonical_json);

@@ -114,6 +114,26 @@ def test_validation_stores_nothing(tmp, servers):
     expect_error(grpc.StatusCode.RESOURCE_EXHAUSTED, submit, s, spec)
     assert s.health() == "SERVING"
     assert s.proc.poll() is None
+    # Fields the server does not know, at the top and deep in a configuration's parameters:
+    # refused (they would otherwise be dropped silently), nothing stored.
+    raw = s.channel.unary_unary("/rubble.v1.CampaignService/SubmitCampaign", request_serializer=lambda x: x,
+                                response_deserializer=pb.SubmitCampaignResponse.FromString)
+    field99 = bytes([0x98, 0x06, 0x01])  # field 99, varint 1
+    top = pb.SubmitCampaignRequest(spec=svc.small_spec("unknown-top")).SerializeToString() + field99
+    loading = pb.LoadingParameters(pressure=5750).SerializeToString() + field99
+    params = pb.ShearParameters().SerializeToString() + bytes([0x32, len(loading)]) + loading  # field 6
+    config = pb.Configuration(name="c").SerializeToString() + bytes([0x1a, len(params)]) + params  # field 3
+    spec = pb.CampaignSpec(name="unknown-deep", packing_seeds=[1]).SerializeToString() + bytes([0x12, len(config)]) + config
+    deep = bytes([0x0a, len(spec)]) + spec
+    for payload, where in ((top, "the request"), (deep, "spec.configurations[0].parameters.loading")):
+        try:
+            raw(payload, metadata=s.client_md(), timeout=10)
+            raise AssertionError("a request with an unknown field was accepted")
+        except grpc.RpcError as e:
+            assert e.code() == grpc.StatusCode.INVALID_ARGUMENT, e
+            assert where in e.details() and "99" in e.details(), e.details()
+            print(f"  unknown field: {e.details()}")
+    assert svc.all_runs(s) == []
     # A valid campaign still goes in afterwards.
     assert submit(s, svc.small_spec("fine")).created
 
