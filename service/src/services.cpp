@@ -253,7 +253,10 @@ Status WorkerServiceImpl::Lease(grpc::ServerContext* ctx, const v1::LeaseRequest
     LeaseOutcome o = c_.store.lease(worker, kinds);
     resp->set_granted(o.granted);
     resp->set_lease_seconds(c_.store.options().lease_seconds);
-    if (!o.granted) return;
+    if (!o.granted) {
+      resp->set_unfinished(o.unfinished);
+      return;
+    }
     *resp->mutable_job() = o.job;
     resp->set_lease_id(o.lease_id);
     set_timestamp(resp->mutable_expires(), o.expires_ms);

@@ -243,13 +243,14 @@ struct LeaseRow {
   std::string worker;
   std::string error;
   std::string packing_id;
+  std::int64_t lease_expires = 0;  // ms since the epoch
 };
 
 LeaseRow load_lease_row(Db& db, const std::string& run_id) {
   LeaseRow row;
   auto q = db.query(
       "SELECT state, kind, attempts, max_attempts, cancel_requested, COALESCE(lease_id, ''), "
-      "COALESCE(worker, ''), error, COALESCE(packing_id, '') FROM runs WHERE id = ?1",
+      "COALESCE(worker, ''), error, COALESCE(packing_id, ''), COALESCE(lease_expires, 0) FROM runs WHERE id = ?1",
       run_id);
   if (q.step()) {
     row.found = true;
@@ -262,6 +263,7 @@ LeaseRow load_lease_row(Db& db, const std::string& run_id) {
     row.worker = q.text(6);
     row.error = q.text(7);
     row.packing_id = q.text(8);
+    row.lease_expires = q.i64(9);
   }
   return row;
 }
@@ -276,6 +278,11 @@ LeaseRow require_lease(Db& db, const std::string& run_id, const std::string& lea
                                    "expired or the run was requeued); drop the run",
                                    run_id, state_name(static_cast<v1::RunState>(row.state))));
   }
+  // Expired is expired, whether or not the once-a-second sweep has requeued the run yet.
+  if (row.lease_expires < now_ms())
+    throw ServiceError(StatusCode::ABORTED,
+                       fmt::format("stale lease: the lease of run {} expired {} ms ago; drop the run", run_id,
+                                   now_ms() - row.lease_expires));
   return row;
 }
 
@@ -807,6 +814,10 @@ LeaseOutcome Store::lease(const std::string& worker, const std::vector<v1::JobKi
   }
   LeaseOutcome out;
   if (best_id.empty()) {
+    // A draining worker must know whether more may come (shear runs waiting for a packing
+    // that another worker is still making) or the queue is empty for good.
+    auto q = db_->query("SELECT COUNT(*) FROM runs WHERE state IN (?1, ?2, ?3)", kWaiting, kQueued, kRunning);
+    if (q.step()) out.unfinished = q.i64(0);
     t.commit();
     return out;
   }

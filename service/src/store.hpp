@@ -93,6 +93,7 @@ struct ArtifactInfo {
 
 struct LeaseOutcome {
   bool granted = false;
+  std::int64_t unfinished = 0;  // not granted: WAITING, QUEUED and RUNNING runs
   v1::Job job;
   std::string lease_id;
   std::int64_t expires_ms = 0;

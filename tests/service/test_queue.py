@@ -26,7 +26,9 @@ def test_packings_first_then_shear(tmp, servers):
     assert run.state == pb.RUN_STATE_RUNNING and run.progress.phase == "deposition" and run.progress.steps == 10
     l2 = w.lease()
     assert l2.job.kind == pb.JOB_KIND_PACKING and l2.job.run_id != l1.job.run_id
-    assert not w.lease().granted
+    empty = w.lease()
+    # Nothing to give now, but 2 packings running and 4 shear runs waiting: not drained.
+    assert not empty.granted and empty.unfinished == 6, empty
     packing_bytes = svc.artifact_for(l1.job)
     assert w.complete(l1, data=packing_bytes).accepted
     cc = svc.get_campaign(s, c.id)
@@ -47,6 +49,8 @@ def test_packings_first_then_shear(tmp, servers):
     assert w.complete(l2).accepted
     rest = w.drain()
     assert len(rest) == 3, rest
+    drained = w.lease()
+    assert not drained.granted and drained.unfinished == 0, drained  # a draining worker may go
     cc = svc.get_campaign(s, c.id)
     assert cc.state == pb.CAMPAIGN_STATE_DONE and cc.shear_runs.succeeded == 4 and cc.packings.succeeded == 2, cc
     assert cc.finished.seconds > 0

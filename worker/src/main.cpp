@@ -71,7 +71,7 @@ int main(int argc, char** argv) {
   app.add_option("--threads", threads, "engine threads per run (results do not depend on it)")
       ->check(CLI::Range(1, 256))
       ->capture_default_str();
-  app.add_flag("--until-drained", until_drained, "exit once the server has had nothing to lease twice in a row");
+  app.add_flag("--until-drained", until_drained, "exit once the queue is drained: nothing to lease and nothing left unfinished, twice in a row");
   app.add_option("--poll-seconds", poll_seconds, "pause between Lease calls when nothing is runnable")
       ->check(CLI::Range(0.05, 3600.0))
       ->capture_default_str();

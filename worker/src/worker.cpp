@@ -134,10 +134,13 @@ ExitStatus Worker::run() {
       return exit_other;
     }
     if (!lease.granted()) {
-      if (options_.until_drained && ++empty_leases >= 2) {
+      // Drained only when nothing is left anywhere: shear runs waiting for a packing that
+      // another worker is making will become runnable, so keep polling for them.
+      if (options_.until_drained && lease.unfinished() == 0 && ++empty_leases >= 2) {
         spdlog::info("nothing left to run; exiting (--until-drained)");
         return exit_ok;
       }
+      if (lease.unfinished() > 0) empty_leases = 0;
       pause(options_.poll);
       continue;
     }
