@@ -2,10 +2,10 @@
 #
 # Layout (see README.md, "Architecture"):
 #   engine/   the simulation library `rubble_engine` (no gRPC, no SQLite) and the local runner
-#   proto/    the wire contract (later issue)
-#   service/  the gRPC server over SQLite (later issue)
-#   worker/   the worker process (later issue)
-#   client/   the CLI client (later issue)
+#   proto/    the wire contract rubble.v1, its C++/Python stubs, the wire layer, SHA-256
+#   service/  rubble-server: the gRPC services over the SQLite store
+#   worker/   rubble-worker
+#   client/   rubble, the CLI client, and the campaign files
 #   tests/    unit and verification tests (ctest), benchmarks in tests/bench
 #   deploy/   setup and run scripts, service units
 cmake_minimum_required(VERSION 3.25)
