@@ -23,6 +23,7 @@ rubble_add_test(test_analysis    LABELS unit         SOURCES unit/test_analysis.
 rubble_add_test(test_config      LABELS unit         SOURCES unit/test_config.cpp)
 rubble_add_test(test_h5io        LABELS unit         SOURCES unit/test_h5io.cpp)
 rubble_add_test(test_shear_box   LABELS scene        SOURCES unit/test_shear_box.cpp)
+rubble_add_test(test_extremes    LABELS extremes     SOURCES unit/test_extremes.cpp)
 rubble_add_test(test_wire        LABELS unit         SOURCES unit/test_wire.cpp)
 target_link_libraries(test_wire PRIVATE rubble::wire)
 

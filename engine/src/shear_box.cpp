@@ -348,6 +348,24 @@ Packing make_packing(const PackingParams& params, const ProgressCallback& progre
 
 namespace {
 
+// A contact law of overlapping rigid blocks holds while overlaps stay small against the blocks.
+// Past a quarter of the smaller side of a block (5-6 % is typical of the study's pressures;
+// P = 1 MPa against σ_p = 1 MPa reached metres, V / A_c of crushed slivers) the crushed volume
+// the law keeps in the overlaps is no longer ice that exists: stop with a clear error rather
+// than report numbers from that state.
+constexpr double kOverlapLimitFraction = 0.25;
+
+void check_overlap(const PrismWorld& world, double depth, const ShearRunParams& p, const char* phase, double delta) {
+  const double limit = kOverlapLimitFraction * std::min(p.packing.block.width, p.packing.block.height);
+  if (!(depth <= limit))
+    throw Error(ErrorCode::numerical_blowup,
+                fmt::format("the largest overlap depth {:.4g} m exceeds a quarter of the blocks' smaller side ({:.4g} m) "
+                            "during {} (t = {:.4f} s, δ = {:.4f} m): the contacts are crushed beyond what the contact "
+                            "law represents (loading.pressure = {} Pa against material.plastic_limit = {} Pa); "
+                            "lower the pressure or raise the plastic limit",
+                            depth, limit, phase, world.time(), delta, p.confining_pressure, p.engine.plastic_limit));
+}
+
 // Love–Weber mean stress of every particle from its contacts, compression positive, Pa.
 std::vector<double> mean_stresses(const PrismWorld& world) {
   const std::size_t n = world.particle_count();
@@ -466,6 +484,7 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
         }
         world.step();
       }
+      check_overlap(world, world.max_overlap_depth(), params, "consolidation", 0.0);
       require_continue(progress, Progress{.phase = "consolidation", .time = world.time(),
                                           .max_shear_displacement = fid.max_shear_displacement,
                                           .porosity = packing.porosity, .steps = world.step_count(),
@@ -528,6 +547,7 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
       sum_ke += world.kinetic_energy();
       max_ov = std::max(max_ov, world.max_overlap_depth());
     }
+    check_overlap(world, max_ov, params, "shearing", delta_now());
     const double m = static_cast<double>(steps_in_sample);
     const double delta = delta_now();
     s.shear_displacement.push_back(delta);

@@ -177,8 +177,11 @@ Worker::Outcome Worker::process(const v1::LeaseResponse& lease) {
       }
       return stopped_outcome();
     }
-    // Invalid parameters fail the same way on every attempt; anything else may not.
-    fail(lease, keeper, e.what(), e.code() != ErrorCode::invalid_input);
+    // The engine is deterministic: invalid parameters, degenerate geometry and a run that blows
+    // up fail the same way on every attempt. File and transfer errors may not.
+    const bool deterministic = e.code() == ErrorCode::invalid_input || e.code() == ErrorCode::degenerate_geometry ||
+                               e.code() == ErrorCode::numerical_blowup;
+    fail(lease, keeper, e.what(), !deterministic);
     return stopped_outcome();
   } catch (const std::exception& e) {
     fail(lease, keeper, e.what(), true);
