@@ -3,6 +3,8 @@
 // silently wrong.
 #include <cmath>
 #include <string>
+#include <vector>
+#include <algorithm>
 
 #include <gtest/gtest.h>
 
@@ -67,6 +69,93 @@ TEST_F(Extremes, TheStudysHighestPressureStaysWellInsideTheGuard) {
     EXPECT_LT(ov, 0.1 * 0.040);  // well below the guard's quarter of h
   }
   EXPECT_GT(res.summary.porosity_consolidated, 0.1);
+}
+
+// Every vertex of every particle inside the box (the upper half may have moved by δ_max),
+// finite state, and the solid area conserved by breakage (splits are exact).
+void expect_sane(const ShearRunResult& res, const Packing& k) {
+  ASSERT_FALSE(res.snapshots.empty());
+  const ParticleSnapshot& s = res.snapshots.back();
+  const double L = k.params.box_length, d = res.params.fidelity.max_shear_displacement;
+  double solid = 0.0;
+  for (std::size_t i = 0; i + 1 < s.vertex_offset.size(); ++i) {
+    std::vector<Vec2> v(s.vertices.begin() + s.vertex_offset[i], s.vertices.begin() + s.vertex_offset[i + 1]);
+    solid += area(ConvexPolygon(v.begin(), v.end()));
+    for (const Vec2& p : v) {
+      ASSERT_TRUE(std::isfinite(p.x()) && std::isfinite(p.y()));
+      EXPECT_GT(p.x(), -0.01);
+      EXPECT_LT(p.x(), L + d + 0.01);
+      EXPECT_GT(p.y(), -0.01);
+      EXPECT_LT(p.y(), 1.0);
+    }
+  }
+  double before = 0.0;
+  for (const auto& q : k.particles) before += area(ConvexPolygon(q.vertices.begin(), q.vertices.end()));
+  EXPECT_NEAR(solid, before, 1e-9 * before);
+  for (double ke : res.series.kinetic_energy) EXPECT_TRUE(std::isfinite(ke));
+  for (double f : res.series.shear_force) EXPECT_TRUE(std::isfinite(f));
+}
+
+TEST_F(Extremes, TimeStepJustBelowTheLimitRunsJustAboveIsRefused) {
+  ShearRunParams r = params();
+  PrismWorld probe(EngineParams{});
+  for (const auto& q : packing_->particles)
+    probe.add_particle(ConvexPolygon(q.vertices.begin(), q.vertices.end()), 0.04);
+  const double crit = probe.critical_time_step();
+  r.fidelity.time_step = 0.69 * crit;
+  r.snapshot_interval = r.fidelity.max_shear_displacement;
+  const ShearRunResult ok = run_shear_test(*packing_, r);
+  expect_sane(ok, *packing_);
+  r.fidelity.time_step = 0.71 * crit;
+  try {
+    run_shear_test(*packing_, r);
+    FAIL() << "a time step above the safety limit was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("exceeds the allowed"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(Extremes, YoungsModulusFromATenthToAHundredGigapascal) {
+  for (double E : {1.0e8, 1.0e11}) {
+    ShearRunParams r = params();
+    r.engine.youngs_modulus = E;
+    // Below 0.7 of each modulus's critical step (it scales as 1/√E): 15 µs and 2 µs.
+    r.fidelity.time_step = E < 1e9 ? 1.5e-5 : 2.0e-6;
+    r.fidelity.max_shear_displacement = 0.006;
+    r.analysis_window = 0.006;
+    r.breakage.internal_cohesion = 100e3;
+    r.snapshot_interval = r.fidelity.max_shear_displacement;
+    const ShearRunResult res = run_shear_test(*packing_, r);
+    SCOPED_TRACE(E);
+    expect_sane(res, *packing_);
+    for (double ov : res.series.max_overlap) EXPECT_LT(ov, 0.25 * 0.04);
+  }
+}
+
+TEST_F(Extremes, ShearingAtOneMetrePerSecond) {
+  ShearRunParams r = params();
+  r.fidelity.shear_rate = 1.0;
+  r.fidelity.max_shear_displacement = 0.05;
+  r.analysis_window = 0.05;
+  r.snapshot_interval = 0.05;
+  const ShearRunResult res = run_shear_test(*packing_, r);
+  expect_sane(res, *packing_);
+  EXPECT_GT(res.summary.window.mean_shear_force, 0.0);
+}
+
+TEST_F(Extremes, WeakIceCascadesToTheGenerationLimit) {
+  ShearRunParams r = params();
+  r.breakage.internal_cohesion = 1.0e3;
+  r.snapshot_interval = r.fidelity.max_shear_displacement;
+  const ShearRunResult res = run_shear_test(*packing_, r);
+  expect_sane(res, *packing_);
+  EXPECT_GT(res.events.size(), packing_->particles.size());  // more than one split per block
+  int deepest = 0;
+  for (int g : res.snapshots.back().generation) {
+    EXPECT_LE(g, r.breakage.generation_limit);
+    deepest = std::max(deepest, g);
+  }
+  EXPECT_EQ(deepest, r.breakage.generation_limit);
 }
 
 }  // namespace
