@@ -82,14 +82,9 @@ class ProgressBar {
     last_ = now;
     last_steps_ = p.steps;
     if (p.phase == "shearing" && p.max_shear_displacement > 0.0) {
-      if (phase_ != p.phase) {
-        shear_start_ = now;
-        shear_start_delta_ = p.shear_displacement;
-      }
       const double frac = p.shear_displacement / p.max_shear_displacement;
-      const double done = p.shear_displacement - shear_start_delta_;
-      const double spent = std::chrono::duration<double>(now - shear_start_).count();
-      const double eta = done > 0.0 ? spent * (p.max_shear_displacement - p.shear_displacement) / done : -1.0;
+      const double per_metre = shear_seconds_per_metre();
+      const double eta = per_metre > 0.0 ? per_metre * (p.max_shear_displacement - p.shear_displacement) : -1.0;
       const int width = 30;
       const int filled = std::clamp(static_cast<int>(frac * width), 0, width);
       std::fprintf(stderr, "\r  shearing [%s%s] δ = %.4f / %.3f m  %.3g steps/s  breaks %llu  ETA %s   ",
@@ -101,7 +96,6 @@ class ProgressBar {
       std::fprintf(stderr, "\r  %-13s t = %7.3f s  φ = %.4f  %.3g steps/s  elapsed %s          ", p.phase.c_str(),
                    p.time, p.porosity, rate, format_duration(seconds_since(start_)).c_str());
     }
-    phase_ = p.phase;
     drawn_ = true;
     return true;
   }
@@ -120,32 +114,15 @@ class ProgressBar {
 
  private:
   bool tty_;
-  Clock::time_point start_, last_, shear_start_;
+  Clock::time_point start_, last_;
   bool shear_seen_ = false;
   Clock::time_point first_shear_, last_shear_;
   double first_delta_ = 0.0, last_delta_ = 0.0;
   std::uint64_t first_steps_ = 0, last_steps_seen_ = 0;
   double shear_particle_steps_ = 0.0;
-  double shear_start_delta_ = 0.0;
   std::uint64_t last_steps_ = 0;
-  std::string phase_;
   bool drawn_ = false;
 };
-
-std::string utc_now() {
-  const std::time_t t = std::time(nullptr);
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
-}
-
-std::string host_name() {
-  char buf[256] = {};
-  if (gethostname(buf, sizeof buf - 1) != 0) return "unknown";
-  return buf;
-}
 
 void apply_threads(ShearRunParams& p, int threads) {
   if (threads <= 0) return;
@@ -212,7 +189,7 @@ int cmd_shear(const std::string& file, const std::string& out, const std::string
   ShearRunParams p = load_run_file(file, preset_name);
   apply_threads(p, threads);
   const auto t0 = Clock::now();
-  const std::string started = utc_now();
+  const std::string started = utc_timestamp();
   Packing k;
   if (!packing_file.empty()) {
     std::string json;

@@ -11,8 +11,10 @@
 #include "rubble/h5io.hpp"
 
 #include <hdf5.h>
+#include <unistd.h>
 
 #include <cstdint>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -1075,6 +1077,21 @@ StoredRunSummary read_run_summary(const std::string& path) {
     stored.snapshots = static_cast<std::size_t>(read_number_attribute<std::uint64_t>(snapshots, "count"));
   }
   return stored;
+}
+
+std::string utc_timestamp() {
+  const std::time_t t = std::time(nullptr);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
+}
+
+std::string host_name() {
+  char buf[256] = {};
+  if (gethostname(buf, sizeof buf - 1) != 0) return "unknown";
+  return buf;
 }
 
 }  // namespace rubble

@@ -120,10 +120,22 @@ std::string packing_difference(const PackingParams& a, const PackingParams& b) {
   first(d("packing.deposition_time_limit", a.deposition_time_limit, b.deposition_time_limit));
   first(d("packing.settle_time_limit", a.settle_time_limit, b.settle_time_limit));
   first(d("packing.settle_kinetic_energy", a.settle_kinetic_energy, b.settle_kinetic_energy));
-  first(d("packing material density", a.engine.density, b.engine.density));
-  first(d("packing material youngs_modulus", a.engine.youngs_modulus, b.engine.youngs_modulus));
-  first(d("packing material friction_particle", a.engine.friction_particle, b.engine.friction_particle));
-  first(d("packing time_step", a.engine.time_step, b.engine.time_step));
+  // Every engine parameter that shapes the packing (threads and parallel_min_items do not).
+  const EngineParams& x = a.engine;
+  const EngineParams& y = b.engine;
+  first(d("packing material density", x.density, y.density));
+  first(d("packing material youngs_modulus", x.youngs_modulus, y.youngs_modulus));
+  first(d("packing material plastic_limit", x.plastic_limit, y.plastic_limit));
+  first(d("packing material damping_ratio", x.damping_ratio, y.damping_ratio));
+  first(d("packing material tangential_stiffness_ratio", x.tangential_stiffness_ratio, y.tangential_stiffness_ratio));
+  first(d("packing material friction_particle", x.friction_particle, y.friction_particle));
+  first(d("packing material friction_wall", x.friction_wall, y.friction_wall));
+  first(d("packing time_step", x.time_step, y.time_step));
+  first(d("packing time_step_safety", x.time_step_safety, y.time_step_safety));
+  first(d("packing gravity x", x.gravity.x(), y.gravity.x()));
+  first(d("packing gravity y", x.gravity.y(), y.gravity.y()));
+  first(d("packing global_damping", x.global_damping, y.global_damping));
+  first(d("packing neighbour_skin", x.neighbour_skin, y.neighbour_skin));
   return r;
 }
 

@@ -17,15 +17,6 @@ using Clock = std::chrono::steady_clock;
 
 double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
-std::string utc_now() {
-  const std::time_t t = std::time(nullptr);
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
-}
-
 double rate(std::uint64_t particle_steps, double wall) {
   return static_cast<double>(particle_steps) / std::max(wall, 1e-9);
 }
@@ -50,12 +41,6 @@ void fill_window(v1::WindowStatistics& w, const WindowStats& s) {
 }
 
 }  // namespace
-
-std::string host_name() {
-  char buf[256] = {};
-  if (gethostname(buf, sizeof buf - 1) != 0) return "unknown";
-  return buf;
-}
 
 JobOutput run_packing_job(const std::string& parameters_json, int threads, const std::string& output_path,
                           const ProgressCallback& progress) {
@@ -90,7 +75,7 @@ JobOutput run_shear_job(const std::string& parameters_json, const std::string& p
   // (the packing was made with the run's packing parameters) compares what matters.
   packing.params.engine.threads = threads;
 
-  const std::string started = utc_now();
+  const std::string started = utc_timestamp();
   const auto t0 = Clock::now();
   const ShearRunResult run = run_shear_test(packing, params, progress);
   const double wall = seconds_since(t0);
@@ -99,7 +84,7 @@ JobOutput run_shear_job(const std::string& parameters_json, const std::string& p
   RunMeta meta;
   meta.parameters_json = to_canonical_json(params);
   meta.fidelity_json = to_canonical_json(params.fidelity);
-  meta.host = host_name();
+  meta.host = rubble::host_name();
   meta.started = started;
   meta.wall_time = wall;
   meta.particle_steps_per_second = rate(s.particle_steps, wall);

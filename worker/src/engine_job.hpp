@@ -24,6 +24,5 @@ JobOutput run_shear_job(const std::string& parameters_json, const std::string& p
                         const std::string& output_path, const ProgressCallback& progress);
 
 // The worker's record of "where": the host name (not the worker's name, which has the pid).
-std::string host_name();
 
 }  // namespace rubble::worker

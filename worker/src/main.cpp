@@ -20,6 +20,7 @@
 #include <spdlog/spdlog.h>
 
 #include "rubble/error.hpp"
+#include "rubble/h5io.hpp"
 #include "worker.hpp"
 
 namespace {
@@ -93,7 +94,7 @@ int main(int argc, char** argv) {
   try {
     rubble::worker::Options options;
     options.endpoint = rubble::net::make_endpoint(server, token_file, tls_ca);
-    options.name = name.empty() ? fmt::format("{}:{}", rubble::worker::host_name(), getpid()) : name;
+    options.name = name.empty() ? fmt::format("{}:{}", rubble::host_name(), getpid()) : name;
     options.threads = threads;
     options.until_drained = until_drained;
     options.poll = std::chrono::milliseconds(static_cast<long>(poll_seconds * 1000.0));

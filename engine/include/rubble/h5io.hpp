@@ -42,6 +42,11 @@ struct RunMeta {
   double particle_steps_per_second = 0.0;
   int threads = 1;
 };
+// Provenance for RunMeta: the current UTC time as ISO 8601 ("2026-12-14T05:39:45Z") and this
+// machine's host name ("unknown" when it has none).
+std::string utc_timestamp();
+std::string host_name();
+
 // Writes FILE.h5 and, when the result has snapshots, FILE.xdmf (same stem) beside it.
 void write_run(const std::string& path, const ShearRunResult& result, const RunMeta& meta);
 
