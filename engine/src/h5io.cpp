@@ -629,6 +629,7 @@ void for_each_summary_value(Summary& s, F&& f) {
   f("engine_neighbour_rebuilds", "1", s.engine.neighbour_rebuilds);
   f("engine_pair_tests", "1", s.engine.pair_tests);
   f("engine_contact_evaluations", "1", s.engine.contact_evaluations);
+  f("engine_lid_updates", "1", s.engine.lid_updates);
   f("breakage_passes", "1", s.breakage.passes);
   f("breakage_particle_checks", "1", s.breakage.particle_checks);
   f("breakage_candidates", "1", s.breakage.candidates);
@@ -638,6 +639,11 @@ void for_each_summary_value(Summary& s, F&& f) {
   f("breakage_refused_planes", "1", s.breakage.refused_planes);
   f("breakage_refused_time_step", "1", s.breakage.refused_time_step);
   f("breakage_refused_failures", "1", s.breakage.refused_failures);
+  f("geometry_dimension", "1", s.geometry_dimension);
+  f("lids", "1", s.lids);
+  f("snapshots", "1", s.snapshots);
+  f("snapshot_particles", "1", s.snapshot_particles);
+  f("snapshot_contacts", "1", s.snapshot_contacts);
 }
 
 void put_run_meta(const Node& root, const ShearRunResult& r, const RunMeta& m) {

@@ -379,11 +379,12 @@ void check_overlap(const PrismWorld& world, double depth, const ShearRunParams& 
 }
 
 // Love–Weber mean stress of every particle from its contacts, compression positive, Pa.
-std::vector<double> mean_stresses(const PrismWorld& world) {
+std::vector<double> mean_stresses(const PrismWorld& world, std::uint64_t& contacts_visited) {
   const std::size_t n = world.particle_count();
   std::vector<double> trace(n, 0.0);
   for (const auto& c : world.pairs()) {
     if (!c.active) continue;
+    ++contacts_visited;
     // c.force acts on j; -c.force on i.
     trace[c.i] += (c.point - world.positions()[c.i]).dot(-c.force);
     if (!c.with_boundary()) trace[c.j] += (c.point - world.positions()[c.j]).dot(c.force);
@@ -396,7 +397,8 @@ std::vector<double> mean_stresses(const PrismWorld& world) {
   return p;
 }
 
-ParticleSnapshot take_snapshot(const PrismWorld& world, double delta) {
+// Snapshot work is counted in the summary: none of it happens when snapshots are off.
+ParticleSnapshot take_snapshot(const PrismWorld& world, double delta, ShearRunSummary& work) {
   ParticleSnapshot s;
   s.shear_displacement = delta;
   s.time = world.time();
@@ -406,7 +408,9 @@ ParticleSnapshot take_snapshot(const PrismWorld& world, double delta) {
   s.position = world.positions();
   s.velocity = world.velocities();
   s.angular_velocity = world.angular_velocities();
-  s.mean_stress = mean_stresses(world);
+  s.mean_stress = mean_stresses(world, work.snapshot_contacts);
+  ++work.snapshots;
+  work.snapshot_particles += n;
   s.vertex_offset.reserve(n + 1);
   s.vertex_offset.push_back(0);
   for (const ConvexPolygon& shape : world.world_shapes()) {
@@ -534,7 +538,7 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
     return params.load_mode == LoadMode::area ? P * (L - delta) * t : load_constant;
   };
   if (params.snapshot_interval > 0.0) {
-    result.snapshots.push_back(take_snapshot(world, 0.0));
+    result.snapshots.push_back(take_snapshot(world, 0.0, result.summary));
     next_snapshot = params.snapshot_interval;
   }
   std::uint64_t shear_steps = 0;
@@ -578,7 +582,7 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
     // On the nominal sample grid, so that rounding of δ to whole steps cannot skip a snapshot.
     const double nominal = std::min(fid.max_shear_displacement, static_cast<double>(k + 1) * fid.sample_interval);
     if (params.snapshot_interval > 0.0 && nominal >= next_snapshot - 0.5 * fid.sample_interval) {
-      result.snapshots.push_back(take_snapshot(world, delta));
+      result.snapshots.push_back(take_snapshot(world, delta, result.summary));
       next_snapshot += params.snapshot_interval;
     }
     require_continue(progress, Progress{.phase = "shearing", .time = world.time(), .shear_displacement = delta,
@@ -601,6 +605,8 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
   sum.particle_steps = world.counters().particle_steps;
   sum.engine = world.counters();
   sum.breakage = world.breakage_counters();
+  sum.geometry_dimension = PrismMode::dim;
+  sum.lids = lid < 0 ? 0 : 1;
   return result;
 }
 

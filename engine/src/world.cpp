@@ -369,6 +369,7 @@ void World<Mode>::drift(double dt) {
     b.current_velocity = b.velocity;
     b.position += dt * b.velocity;
     b.orientation = Mode::advance(b.orientation, b.angular_velocity, dt);
+    ++counters_.lid_updates;
     if (!b.position.allFinite()) {
       throw Error(ErrorCode::numerical_blowup,
                   fmt::format("lid '{}' has a non-finite position at t = {:.9g} s", b.name, time_));

@@ -82,6 +82,8 @@ SUMMARY = {
     "breakage_skipped_generation": ("1", "u"), "breakage_splits": ("1", "u"),
     "breakage_refused_planes": ("1", "u"), "breakage_refused_time_step": ("1", "u"),
     "breakage_refused_failures": ("1", "u"),
+    "engine_lid_updates": ("1", "u"), "geometry_dimension": ("1", "u"), "lids": ("1", "u"),
+    "snapshots": ("1", "u"), "snapshot_particles": ("1", "u"), "snapshot_contacts": ("1", "u"),
 }
 
 # name: (unit, kind, columns, rows) with rows in terms of n particles, m vertices, b boundaries,

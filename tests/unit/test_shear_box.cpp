@@ -343,6 +343,47 @@ TEST_F(ShearBox, WithoutConfinementThereIsNoLid) {
   for (double v : res.series.normal_load) EXPECT_EQ(v, 0.0);
 }
 
+// Model only what a scene requires: the work counters of the summary show what ran. Two
+// scenes that lack opposite things: (a) c = ∞, P > 0, no snapshots; (b) finite c, P = 0,
+// snapshots on. Each counter is zero exactly where its feature is absent and counts the
+// expected work where it is present.
+TEST_F(ShearBox, TheEngineDoesNoWorkForWhatASceneLacks) {
+  ShearRunParams a = run_params();
+  a.fidelity.max_shear_displacement = 0.006;
+  a.analysis_window = 0.006;
+  ASSERT_EQ(a.breakage.internal_cohesion, kInf);
+  ASSERT_EQ(a.snapshot_interval, 0.0);
+  const ShearRunSummary sa = run_shear_test(packing(), a).summary;
+  EXPECT_EQ(sa.geometry_dimension, 2u);  // prism mode: pseudo-2D contacts by polygon clipping
+  EXPECT_EQ(sa.breakage.passes, 0u);
+  EXPECT_EQ(sa.breakage.particle_checks, 0u);
+  EXPECT_EQ(sa.breakage.candidates, 0u);
+  EXPECT_EQ(sa.lids, 1u);
+  EXPECT_EQ(sa.engine.lid_updates, sa.steps);  // one lid, integrated on every step
+  EXPECT_EQ(sa.snapshots, 0u);
+  EXPECT_EQ(sa.snapshot_particles, 0u);
+  EXPECT_EQ(sa.snapshot_contacts, 0u);
+
+  ShearRunParams b = a;
+  b.confining_pressure = 0.0;
+  b.breakage.internal_cohesion = 250.0e3;
+  b.snapshot_interval = 0.002;
+  const ShearRunResult rb = run_shear_test(packing(), b);
+  const ShearRunSummary& sb = rb.summary;
+  EXPECT_EQ(sb.geometry_dimension, 2u);
+  EXPECT_EQ(sb.lids, 0u);
+  EXPECT_EQ(sb.engine.lid_updates, 0u);
+  // One pass every check_interval steps, each looking at particles.
+  EXPECT_EQ(sb.breakage.passes, sb.steps / static_cast<std::uint64_t>(b.fidelity.breakage_check_interval));
+  EXPECT_GT(sb.breakage.particle_checks + sb.breakage.skipped_few_contacts, 0u);
+  ASSERT_EQ(sb.snapshots, rb.snapshots.size());
+  EXPECT_EQ(sb.snapshots, 4u);  // δ = 0, 2, 4, 6 mm
+  std::uint64_t records = 0;
+  for (const ParticleSnapshot& s : rb.snapshots) records += s.id.size();
+  EXPECT_EQ(sb.snapshot_particles, records);
+  EXPECT_GT(sb.snapshot_contacts, 0u);
+}
+
 TEST_F(ShearBox, CancellationStopsTheRun) {
   ShearRunParams r = run_params();
   int calls = 0;

@@ -212,6 +212,14 @@ struct ShearRunSummary {
   std::uint64_t particle_steps = 0;
   EngineCounters engine;             // work counters of the run
   BreakageCounters breakage;
+  // What the scene required, so that tests can check the engine did nothing more: the
+  // geometric mode's dimension (2: prisms, whose contacts are polygon clippings), the lids
+  // (0 without confinement), and the snapshot work (0 when snapshots are off).
+  std::uint64_t geometry_dimension = 0;
+  std::uint64_t lids = 0;
+  std::uint64_t snapshots = 0;
+  std::uint64_t snapshot_particles = 0;  // particle records written, summed over snapshots
+  std::uint64_t snapshot_contacts = 0;   // contacts visited for the mean stresses
 };
 
 struct ShearRunResult {

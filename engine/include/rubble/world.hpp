@@ -131,6 +131,7 @@ struct EngineCounters {
   std::uint64_t neighbour_rebuilds = 0;
   std::uint64_t pair_tests = 0;       // narrow-phase calls
   std::uint64_t contact_evaluations = 0;  // pairs that overlapped
+  std::uint64_t lid_updates = 0;      // lid integrations (lids x steps): 0 without a lid
 };
 
 template <class Mode>
