@@ -262,7 +262,10 @@ double World<Mode>::critical_time_step_of(const Shape& shape, double thickness) 
   const double face = longest_edge(shape) * thickness;
   const double k = contact_stiffness(params_.youngs_modulus, face, std::sqrt(a / M_PI));
   const double m = params_.density * thickness * a;
-  return 2.0 * std::sqrt(m / k) * damping_factor;
+  // A block pressed on two opposite faces (a bed under a lid, a column of blocks) oscillates at
+  // omega^2 = 2 k / m, not k / m: the one-contact step let settled beds ring with period two at
+  // 0.6-0.7 of it (the extremes tests), so the estimate is of the two-face mode.
+  return 2.0 * std::sqrt(m / (2.0 * k)) * damping_factor;
 }
 
 template <class Mode>
@@ -280,7 +283,7 @@ void World<Mode>::check_time_step() const {
   if (params_.time_step > allowed) {
     throw Error(ErrorCode::invalid_input,
                 fmt::format("time_step = {:.6g} s exceeds the allowed {:.6g} s (time_step_safety {} x "
-                            "critical time step {:.6g} s of the stiffest possible contact)",
+                            "critical time step {:.6g} s of the stiffest possible contacts)",
                             params_.time_step, allowed, params_.time_step_safety, crit));
   }
 }

@@ -15,6 +15,7 @@
 #include "rubble/config.hpp"
 #include "rubble/error.hpp"
 #include "rubble/wire.hpp"
+#include "rubble/world.hpp"
 
 namespace {
 
@@ -68,7 +69,20 @@ TEST_F(Reference, ConfigurationsAreDistinctAndValid) {
     rubble::ShearRunParams p;
     ASSERT_NO_THROW(p = engine_of(conf)) << conf.name();
     EXPECT_TRUE(parameters.insert(rubble::to_canonical_json(p)).second) << "duplicate parameters " << conf.name();
-    EXPECT_EQ(p.fidelity.preset, "paper") << conf.name();
+    // The paper preset everywhere; the stiff material alone at a smaller Δt (see the file).
+    if (p.engine.youngs_modulus > 1e9) {
+      EXPECT_EQ(p.fidelity.preset, "paper+custom") << conf.name();
+      EXPECT_EQ(p.fidelity.time_step, 4e-6) << conf.name();
+    } else {
+      EXPECT_EQ(p.fidelity.preset, "paper") << conf.name();
+    }
+    // Every configuration's Δt passes the engine's limit for its intact blocks.
+    rubble::EngineParams e = p.engine;
+    e.time_step = p.fidelity.time_step;
+    rubble::PrismWorld probe(e);
+    probe.add_particle(rubble::ConvexPolygon::box(0.0, 0.0, p.packing.block.width, p.packing.block.height),
+                       p.packing.block.thickness);
+    EXPECT_LE(p.fidelity.time_step, e.time_step_safety * probe.critical_time_step()) << conf.name();
   }
 }
 
@@ -116,7 +130,7 @@ TEST_F(Reference, SpotChecks) {
   ASSERT_NE(confinement, nullptr);
   EXPECT_EQ(engine_of(*confinement).confining_pressure, 22060.0);
 
-  const auto* stiff = find(campaign(), "material/youngs_modulus=10000000000");
+  const auto* stiff = find(campaign(), "material/youngs_modulus=10000000000/time_step=4e-06");
   ASSERT_NE(stiff, nullptr);
   const rubble::ShearRunParams e = engine_of(*stiff);
   EXPECT_EQ(e.engine.youngs_modulus, 10e9);

@@ -57,10 +57,11 @@ TEST(World, RefusesATimeStepAboveTheSafetyFraction) {
   PrismWorld probe(p);
   probe.add_particle(box(0, 0, 0.03, 0.02), 0.04);
   const double crit = probe.critical_time_step();
-  // Closed form: k = E (w t) / l, l = sqrt(A / pi); dt = 2 sqrt(m / k) (sqrt(1 + z^2) - z).
+  // Closed form, the block pressed on two opposite faces: k = E (w t) / l, l = sqrt(A / pi);
+  // dt = 2 sqrt(m / 2k) (sqrt(1 + z^2) - z).
   const double A = 0.03 * 0.02, l = std::sqrt(A / M_PI), m = 917.0 * A * 0.04;
   const double k = 1e9 * 0.03 * 0.04 / l;
-  EXPECT_NEAR(crit, 2 * std::sqrt(m / k) * (std::sqrt(1.04) - 0.2), 1e-12 * crit);
+  EXPECT_NEAR(crit, 2 * std::sqrt(m / (2 * k)) * (std::sqrt(1.04) - 0.2), 1e-12 * crit);
 
   p.time_step = 1.01 * p.time_step_safety * crit;
   PrismWorld w(p);

@@ -188,9 +188,10 @@ class World {
   void step();
   void run(std::uint64_t steps);
 
-  // Critical time step of the stiffest possible contact (full-face contact with a rigid wall,
-  // smallest mass): dt_crit = 2 / omega (sqrt(1 + zeta^2) - zeta), omega^2 = k_max / m,
-  // k_max = E * (longest edge * t) / l. Infinity without particles.
+  // Critical time step of the stiffest possible mode (a particle pressed by full-face contacts
+  // with rigid walls on two opposite faces, smallest mass): dt_crit = 2 / omega
+  // (sqrt(1 + zeta^2) - zeta), omega^2 = 2 k_max / m, k_max = E * (longest edge * t) / l.
+  // Infinity without particles.
   double critical_time_step() const;
 
   // --- state ----------------------------------------------------------------------------------
