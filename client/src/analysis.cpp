@@ -44,6 +44,40 @@ void print_strength_effect(const v1::CampaignAnalysis& a) {
   t.print();
 }
 
+// One row per box-length fit: c_R(x) = a − (a − b) e^(−k x) and φ_R(x) = intercept + slope x,
+// x = L / w; "-" where there were too few box lengths for the fit.
+void print_box_length(const v1::CampaignAnalysis& a) {
+  Table t({"box-length fit", "quantity", "L / w", "c_R: a (kPa)", "b (kPa)", "k", "converged", "φ_R: intercept (°)",
+           "slope (°)", "R²"},
+          {false, false, false, true, true, true, false, true, true, true});
+  for (const auto& f : a.box_length_effect()) {
+    std::string xs;
+    for (double x : f.x()) {
+      if (!xs.empty()) xs += ',';
+      xs += fmt::format("{:g}", x);
+    }
+    std::vector<std::string> row = {f.key(), f.quantity(), xs};
+    if (f.has_cohesion_fit()) {
+      const auto& c = f.cohesion_fit();
+      row.insert(row.end(), {fmt::format("{:.4g} ± {:.2g}", c.a() / 1e3, c.a_se() / 1e3),
+                             fmt::format("{:.4g} ± {:.2g}", c.b() / 1e3, c.b_se() / 1e3),
+                             fmt::format("{:.4g} ± {:.2g}", c.k(), c.k_se()), c.converged() ? "yes" : "no"});
+    } else {
+      row.insert(row.end(), 4, "-");
+    }
+    if (f.has_friction_fit()) {
+      const auto& l = f.friction_fit();
+      row.insert(row.end(), {fmt::format("{:.2f} ± {:.2f}", l.intercept(), l.intercept_se()),
+                             fmt::format("{:.4f} ± {:.4f}", l.slope(), l.slope_se()),
+                             fmt::format("{:.4f}", l.r_squared())});
+    } else {
+      row.insert(row.end(), 3, "-");
+    }
+    t.add(row);
+  }
+  t.print();
+}
+
 void csv_configurations(const v1::CampaignAnalysis& a) {
   std::vector<std::string> header = {"configuration", "group", "size", "box_length", "pressure", "cohesion", "succeeded"};
   for (const char* q : {"mean_shear_force", "max_shear_force", "mean_shear_resistance", "max_shear_strength",
@@ -79,14 +113,51 @@ void csv_strength_effect(const v1::CampaignAnalysis& a) {
                                exact(f.b_se()), exact(f.c0()), exact(f.c0_se()), f.converged() ? "true" : "false"}));
 }
 
+// Empty cells where a fit is absent; the points (one per box length) are ';'-separated lists.
+void csv_box_length(const v1::CampaignAnalysis& a) {
+  fmt::print("{}", csv_line({"key", "quantity", "points", "block_width", "box_length", "x", "cohesion", "cohesion_se",
+                             "friction_angle", "friction_angle_se", "a", "a_se", "b", "b_se", "k", "k_se",
+                             "residual_sd", "converged", "friction_intercept", "friction_intercept_se",
+                             "friction_slope", "friction_slope_se", "friction_r_squared"}));
+  const auto list = [](const google::protobuf::RepeatedField<double>& v) {
+    std::string s;
+    for (double x : v) {
+      if (!s.empty()) s += ';';
+      s += exact(x);
+    }
+    return s;
+  };
+  for (const auto& f : a.box_length_effect()) {
+    std::vector<std::string> row = {f.key(), f.quantity(), fmt::format("{}", f.points()), exact(f.block_width()),
+                                    list(f.box_length()), list(f.x()), list(f.cohesion()), list(f.cohesion_se()),
+                                    list(f.friction_angle()), list(f.friction_angle_se())};
+    if (f.has_cohesion_fit()) {
+      const auto& c = f.cohesion_fit();
+      row.insert(row.end(), {exact(c.a()), exact(c.a_se()), exact(c.b()), exact(c.b_se()), exact(c.k()),
+                             exact(c.k_se()), exact(c.residual_sd()), c.converged() ? "true" : "false"});
+    } else {
+      row.insert(row.end(), 8, "");
+    }
+    if (f.has_friction_fit()) {
+      const auto& l = f.friction_fit();
+      row.insert(row.end(), {exact(l.intercept()), exact(l.intercept_se()), exact(l.slope()), exact(l.slope_se()),
+                             exact(l.r_squared())});
+    } else {
+      row.insert(row.end(), 5, "");
+    }
+    fmt::print("{}", csv_line(row));
+  }
+}
+
 }  // namespace
 
 int analysis_command(Session& s, const std::string& campaign_id, const std::string& format_name,
                      const std::string& part) {
   const Format format = parse_format(format_name);
-  if (part != "configurations" && part != "mohr_coulomb" && part != "strength_effect")
+  if (part != "configurations" && part != "mohr_coulomb" && part != "strength_effect" && part != "box_length_effect")
     throw Error(ErrorCode::invalid_input,
-                fmt::format("--part {} is not one of: configurations, mohr_coulomb, strength_effect", part));
+                fmt::format("--part {} is not one of: configurations, mohr_coulomb, strength_effect, box_length_effect",
+                            part));
   v1::GetAnalysisRequest request;
   request.set_id(campaign_id);
   const v1::CampaignAnalysis a = s.call(&v1::CampaignService::Stub::GetAnalysis, s.campaigns(), request);
@@ -96,6 +167,7 @@ int analysis_command(Session& s, const std::string& campaign_id, const std::stri
       if (part == "configurations") csv_configurations(a);
       if (part == "mohr_coulomb") csv_mohr_coulomb(a);
       if (part == "strength_effect") csv_strength_effect(a);
+      if (part == "box_length_effect") csv_box_length(a);
       break;
     case Format::table:
       print_configurations(a);
@@ -106,6 +178,10 @@ int analysis_command(Session& s, const std::string& campaign_id, const std::stri
       if (a.strength_effect_size() > 0) {
         fmt::print("\n");
         print_strength_effect(a);
+      }
+      if (a.box_length_effect_size() > 0) {
+        fmt::print("\n");
+        print_box_length(a);
       }
       break;
   }

@@ -6,6 +6,10 @@
 
 #include "session.hpp"
 
+#ifndef RUBBLE_REPORT_PYTHON_DEFAULT
+#define RUBBLE_REPORT_PYTHON_DEFAULT "/usr/bin/python3"
+#endif
+
 namespace rubble::client {
 
 // Expands and checks the campaign file; --dry-run prints the expansion without a server.
@@ -24,6 +28,16 @@ int fetch_command(Session& session, const std::string& run, std::string output);
 int cancel_command(Session& session, const std::string& run, const std::string& campaign_id);
 int analysis_command(Session& session, const std::string& campaign_id, const std::string& format,
                      const std::string& part);
+
+// Figures (PNG, SVG) and CSVs of a campaign's results and fits into `output_dir`; nothing is
+// written when it fails.
+struct ReportOptions {
+  std::string campaign_id, output_dir;
+  std::string python = RUBBLE_REPORT_PYTHON_DEFAULT;  // runs client/report/figures.py
+  bool records = true;   // fetch the HDF5 files of the S–δ records
+  bool figures = true;   // false: CSVs only, no Python needed
+};
+int report_command(Session& session, const ReportOptions& options);
 
 // A full run id from an id or a unique prefix of one (as the tables print them).
 std::string resolve_run_id(Session& session, const std::string& id_or_prefix);

@@ -7,6 +7,7 @@
 //     fetch RUN [-o FILE]
 //     cancel (--run ID | --campaign ID)
 //     analysis CAMPAIGN [--format F] [--part P]
+//     report CAMPAIGN -o DIR [--no-records] [--csv-only] [--python PATH]
 //
 // Errors go to stderr as "rubble: <status>: <message>"; exit statuses in session.hpp.
 #include <string>
@@ -77,7 +78,19 @@ int main(int argc, char** argv) {
   CLI::App* analysis = app.add_subcommand("analysis", "per-configuration statistics and fits (SPEC.md section 6)");
   analysis->add_option("CAMPAIGN", campaign, "campaign id")->required();
   analysis->add_option("--format", format, "table, csv or json")->capture_default_str();
-  analysis->add_option("--part", part, "with --format csv: configurations, mohr_coulomb or strength_effect")
+  analysis->add_option("--part", part, "with --format csv: configurations, mohr_coulomb, strength_effect or box_length_effect")
+      ->capture_default_str();
+
+  ReportOptions report_options;
+  bool no_records = false, csv_only = false;
+  CLI::App* report_cmd = app.add_subcommand("report", "figures (PNG, SVG) and CSVs of a campaign's results and fits");
+  report_cmd->add_option("CAMPAIGN", report_options.campaign_id, "campaign id")->required();
+  report_cmd->add_option("-o,--output", report_options.output_dir, "directory to write (created if missing)")
+      ->required();
+  report_cmd->add_flag("--no-records", no_records, "do not fetch HDF5 files: no S–δ records figure");
+  report_cmd->add_flag("--csv-only", csv_only, "write the CSVs only (no Python, no figures)");
+  report_cmd->add_option("--python", report_options.python, "Python 3 with matplotlib that draws the figures")
+      ->envname("RUBBLE_PYTHON")
       ->capture_default_str();
 
   try {
@@ -96,6 +109,11 @@ int main(int argc, char** argv) {
     if (*fetch) return fetch_command(session, run, output);
     if (*cancel) return cancel_command(session, run, campaign);
     if (*analysis) return analysis_command(session, campaign, format, part);
+    if (*report_cmd) {
+      report_options.records = !no_records;
+      report_options.figures = !csv_only;
+      return report_command(session, report_options);
+    }
   } catch (const RpcError& e) {
     return report(rubble::net::status_name(e.status().error_code()), e.what(), exit_status_of(e.status().error_code()));
   } catch (const rubble::Error& e) {

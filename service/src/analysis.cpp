@@ -20,6 +20,7 @@ using nlohmann::json;
 
 constexpr const char* kPressurePath = "confining_pressure";
 constexpr const char* kCohesionPath = "breakage.internal_cohesion";
+constexpr const char* kBoxLengthPath = "packing.box_length";
 
 void set_statistic(v1::Statistic* s, const std::vector<double>& x) {
   s->set_n(static_cast<int>(x.size()));
@@ -86,20 +87,24 @@ struct Group {
   std::vector<std::size_t> members;  // configuration indices
 };
 
-// Groups of configurations equal in everything but `free_path` (and in their group name).
+// Groups of configurations equal in everything but `free_paths`, in the order of their first
+// member; members in campaign order. The campaign's set names do not separate configurations
+// (SPEC.md §8: the box-length set's fits include the L = 0.6 m runs of the strength and
+// confinement sets, and those two sets together give four pressures at L = 0.6 m): a group's
+// label starts with the names of the sets its members come from ("strength+confinement: ...").
 std::vector<Group> group_by(const std::vector<AnalysisConfiguration>& cfgs,
                             const std::vector<std::map<std::string, std::string>>& flat,
-                            const std::set<std::string>& varying, const std::string& free_path) {
+                            const std::set<std::string>& varying, const std::set<std::string>& free_paths) {
   std::vector<Group> groups;
+  std::vector<std::vector<std::string>> set_names;
   std::unordered_map<std::string, std::size_t> index;
   for (std::size_t i = 0; i < cfgs.size(); ++i) {
-    std::string key = cfgs[i].group + '\x1f';
-    std::string label = cfgs[i].group;
+    std::string key;
     std::vector<std::pair<int, std::string>> shown;
     const auto size_it = flat[i].find("packing.size_class");
     const bool named_size = size_it != flat[i].end() && size_it->second != "custom";
     for (const auto& [path, value] : flat[i]) {
-      if (path == free_path) continue;
+      if (free_paths.count(path)) continue;
       key += path + '=' + value + '\x1f';
       if (!varying.count(path)) continue;
       // Derived values add nothing to the label: block dimensions of a named size class, the
@@ -112,17 +117,28 @@ std::vector<Group> group_by(const std::vector<AnalysisConfiguration>& cfgs,
     }
     std::stable_sort(shown.begin(), shown.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
     auto it = index.find(key);
+    std::size_t g = 0;
     if (it == index.end()) {
       std::string joined;
       for (const auto& s : shown) joined += (joined.empty() ? "" : ", ") + s.second;
-      if (!label.empty() && !joined.empty()) label += ": ";
-      label += joined;
-      if (label.empty()) label = "all";
-      index.emplace(key, groups.size());
-      groups.push_back(Group{label, {i}});
+      g = groups.size();
+      index.emplace(key, g);
+      groups.push_back(Group{joined, {i}});
+      set_names.emplace_back();
     } else {
-      groups[it->second].members.push_back(i);
+      g = it->second;
+      groups[g].members.push_back(i);
     }
+    auto& names = set_names[g];
+    if (std::find(names.begin(), names.end(), cfgs[i].group) == names.end()) names.push_back(cfgs[i].group);
+  }
+  for (std::size_t g = 0; g < groups.size(); ++g) {
+    std::string prefix;
+    for (const std::string& n : set_names[g])
+      if (!n.empty()) prefix += (prefix.empty() ? "" : "+") + n;
+    std::string& label = groups[g].label;
+    if (!prefix.empty()) label = label.empty() ? prefix : prefix + ": " + label;
+    if (label.empty()) label = "all";
   }
   return groups;
 }
@@ -130,6 +146,24 @@ std::vector<Group> group_by(const std::vector<AnalysisConfiguration>& cfgs,
 double quantity(const v1::RunResult& r, const std::string& name) {
   return name == "mean_shear_resistance" ? r.window().mean_shear_resistance() : r.window().max_shear_strength();
 }
+
+// The block width w of a configuration (packing.block.width, m); NaN when absent.
+double block_width(const json& parameters) {
+  try {
+    const json& w = parameters.at("packing").at("block").at("width");
+    if (w.is_number()) return w.get<double>();
+  } catch (const json::exception&) {
+  }
+  return std::nan("");
+}
+
+// One Mohr-Coulomb group's fit of one quantity, kept for the box-length study.
+struct MohrRecord {
+  std::string key;
+  double box_length = 0.0;   // m
+  double block_width = 0.0;  // m
+  MohrCoulombFit fit;
+};
 
 }  // namespace
 
@@ -163,9 +197,12 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
 
   // Flattened parameters and the paths that vary across the campaign.
   std::vector<std::map<std::string, std::string>> flat(cfgs.size());
+  std::vector<double> width(cfgs.size(), std::nan(""));
   for (std::size_t i = 0; i < cfgs.size(); ++i) {
     try {
-      flatten(json::parse(cfgs[i].parameters_json), "", flat[i]);
+      const json parameters = json::parse(cfgs[i].parameters_json);
+      flatten(parameters, "", flat[i]);
+      width[i] = block_width(parameters);
     } catch (const json::exception&) {
       flat[i].clear();
     }
@@ -179,8 +216,10 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
   }
   const std::vector<std::string> quantities = {"mean_shear_resistance", "max_shear_strength"};
 
-  // Mohr-Coulomb: τ = c_R + P tan φ_R over every succeeded run of the group.
-  for (const Group& g : group_by(cfgs, flat, varying, kPressurePath)) {
+  // Mohr-Coulomb: τ = c_R + P tan φ_R over every succeeded run of the group. The fits are kept by
+  // (members, quantity) for the box-length study below.
+  std::map<std::pair<std::vector<std::size_t>, std::string>, MohrRecord> mohr_records;
+  for (const Group& g : group_by(cfgs, flat, varying, {kPressurePath})) {
     for (const std::string& qn : quantities) {
       std::vector<double> p, tau;
       std::unordered_set<std::string> seen;
@@ -207,6 +246,9 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
         m->set_friction_angle(f.friction_angle);
         m->set_friction_angle_se(f.friction_angle_se);
         m->set_r_squared(f.r_squared);
+        for (std::size_t i : g.members) m->add_configurations(cfgs[i].name);
+        mohr_records[{g.members, qn}] = MohrRecord{g.label, cfgs[g.members.front()].box_length,
+                                                   width[g.members.front()], f};
       } catch (const rubble::Error&) {
         // Not fittable (degenerate points): left out.
       }
@@ -214,7 +256,7 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
   }
 
   // Strength effect: y(c) = a − (a − b) exp(−c / c0), a = the c = ∞ mean.
-  for (const Group& g : group_by(cfgs, flat, varying, kCohesionPath)) {
+  for (const Group& g : group_by(cfgs, flat, varying, {kCohesionPath})) {
     for (const std::string& qn : quantities) {
       std::vector<double> inf_values, c, y;
       std::unordered_set<std::string> seen;
@@ -255,7 +297,72 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
           s->add_cohesion(c[k]);
           s->add_normalised(y[k] / a);
         }
+        for (std::size_t i : g.members) s->add_configurations(cfgs[i].name);
       } catch (const rubble::Error&) {
+      }
+    }
+  }
+
+  // Box length: c_R(x) = a − (a − b) exp(−k x) and φ_R(x) = intercept + slope x, x = L / w, over
+  // the Mohr-Coulomb fits of the configurations that differ only in L (and P).
+  for (const Group& family : group_by(cfgs, flat, varying, {kPressurePath, kBoxLengthPath})) {
+    // The family's Mohr-Coulomb groups: its members split by box length, in campaign order.
+    std::map<double, std::vector<std::size_t>> by_length;
+    for (std::size_t i : family.members) by_length[cfgs[i].box_length].push_back(i);
+    if (by_length.size() < 2) continue;
+    for (const std::string& qn : quantities) {
+      std::vector<const MohrRecord*> points;  // ascending L
+      for (const auto& [length, members] : by_length) {
+        const auto it = mohr_records.find({members, qn});
+        if (it != mohr_records.end()) points.push_back(&it->second);
+      }
+      if (points.size() < 2) continue;
+      const double w = points.front()->block_width;
+      if (!(std::isfinite(w) && w > 0.0)) continue;
+      std::vector<double> x, cohesion, friction;
+      v1::BoxLengthFit* b = out.add_box_length_effect();
+      b->set_key(family.label);
+      b->set_quantity(qn);
+      b->set_points(static_cast<int>(points.size()));
+      b->set_block_width(w);
+      for (const MohrRecord* m : points) {
+        x.push_back(m->box_length / w);
+        cohesion.push_back(m->fit.cohesion);
+        friction.push_back(m->fit.friction_angle);
+        b->add_box_length(m->box_length);
+        b->add_x(x.back());
+        b->add_cohesion(m->fit.cohesion);
+        b->add_cohesion_se(m->fit.cohesion_se);
+        b->add_friction_angle(m->fit.friction_angle);
+        b->add_friction_angle_se(m->fit.friction_angle_se);
+        b->add_mohr_coulomb_key(m->key);
+      }
+      if (points.size() >= 3) {
+        try {
+          const LineFit l = fit_line(x, friction);
+          v1::BoxLengthFit::FrictionFit* f = b->mutable_friction_fit();
+          f->set_intercept(l.intercept);
+          f->set_intercept_se(l.intercept_se);
+          f->set_slope(l.slope);
+          f->set_slope_se(l.slope_se);
+          f->set_r_squared(l.r_squared);
+        } catch (const rubble::Error&) {
+        }
+      }
+      if (points.size() >= 4) {
+        try {
+          const BoxLengthEffectFit e = fit_box_length_effect(x, cohesion);
+          v1::BoxLengthFit::CohesionFit* f = b->mutable_cohesion_fit();
+          f->set_a(e.a);
+          f->set_a_se(e.a_se);
+          f->set_b(e.b);
+          f->set_b_se(e.b_se);
+          f->set_k(e.k);
+          f->set_k_se(e.k_se);
+          f->set_residual_sd(e.residual_sd);
+          f->set_converged(e.converged);
+        } catch (const rubble::Error&) {
+        }
       }
     }
   }

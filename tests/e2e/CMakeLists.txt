@@ -13,6 +13,15 @@ if(TARGET rubble-server AND TARGET rubble-worker AND TARGET rubble)
                    --server $<TARGET_FILE:rubble-server> --worker $<TARGET_FILE:rubble-worker>
                    --client $<TARGET_FILE:rubble> --stubs ${PROJECT_BINARY_DIR}/proto/python)
   set_tests_properties(test_end_to_end PROPERTIES LABELS "service" TIMEOUT 900)
+
+  # `rubble report` from a small finished campaign: figures that are valid images, CSVs equal to
+  # the analysis RPC's numbers (about 1.5 min on 2 cores).
+  add_test(NAME test_report
+           COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_report.py
+                   --server $<TARGET_FILE:rubble-server> --worker $<TARGET_FILE:rubble-worker>
+                   --client $<TARGET_FILE:rubble> --stubs ${PROJECT_BINARY_DIR}/proto/python)
+  set_tests_properties(test_report PROPERTIES LABELS "service" TIMEOUT 600
+                       ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
 endif()
 
 # The worker against a scripted WorkerService (failure paths a real server rarely takes).
