@@ -227,6 +227,15 @@ int cmd_shear(const std::string& file, const std::string& out, const std::string
     fmt::print("  shearing             {:.2f} s per cm of δ, {:.3g} particle-steps/s; δ_max = 0.4 m would take {}\n",
                per_metre * 0.01, shear_rate, format_duration(per_metre * 0.4));
   fmt::print("  written              {}\n", out);
+  // Breakage the time step held back: a fragment is made only when its own critical step is at
+  // least Δt / time_step_safety, so a coarse Δt quietly turns breakage off (README, trade study).
+  const BreakageCounters& b = r.summary.breakage;
+  if (b.refused_time_step > 0)
+    fmt::print(stderr,
+               "rubble-sim: warning: {} failing planes were refused because a fragment's critical step would be "
+               "below fidelity.time_step / {} = {:.3g} s ({} splits made); a smaller fidelity.time_step admits them\n",
+               b.refused_time_step, p.engine.time_step_safety, r.summary.time_step / p.engine.time_step_safety,
+               b.splits);
   return 0;
 }
 

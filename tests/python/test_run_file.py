@@ -47,6 +47,20 @@ def run(sim, args, cwd, timeout=540):
     return p
 
 
+def check_time_step_warning(stderr, path):
+    """The runner warns exactly when the time step held breakage back (refused fragments)."""
+    import h5py
+    with h5py.File(path, "r") as f:
+        refused = int(f["summary"].attrs["breakage_refused_time_step"])
+    warned = "failing planes were refused because a fragment's critical step" in stderr
+    if warned != (refused > 0):
+        raise Failure(f"breakage_refused_time_step = {refused} but the time-step warning was "
+                      f"{'' if warned else 'not '}printed:\n{stderr[-2000:]}")
+    if refused > 0 and f"rubble-sim: warning: {refused} failing planes" not in stderr:
+        raise Failure(f"the warning does not give the count {refused}:\n{stderr[-2000:]}")
+    print(f"time-step warning consistent with breakage_refused_time_step = {refused}")
+
+
 def leaves(value, path=()):
     """(path, number) for every number of a nested JSON object."""
     if isinstance(value, dict):
@@ -163,7 +177,8 @@ def main():
             print(f"packing.h5: {packing['particle_count']} particles, porosity {packing['porosity']:.4f} "
                   f"(target {packing['target_porosity']:.4f})")
 
-            run(sim, ["shear", "run.toml", "--packing", "packing.h5", "-o", "run.h5"], work)
+            p = run(sim, ["shear", "run.toml", "--packing", "packing.h5", "-o", "run.h5"], work)
+            check_time_step_warning(p.stderr, os.path.join(work, "run.h5"))
             leftovers = sorted(n for n in os.listdir(work) if n.endswith(".tmp"))
             if leftovers:
                 raise Failure(f"temporary files left beside the outputs: {leftovers}")
