@@ -26,6 +26,10 @@ packages=(
   # has no XDMF reader, and the two packages conflict.
   python3 python3-h5py python3-matplotlib python3-grpcio python3-protobuf python3-paraview
   python3-numpy
+  # tests/slurm: a single-node Slurm cluster whose daemons the test starts itself, with all
+  # configuration and state in a temporary directory (nothing under /etc is written);
+  # systemd-analyze verifies the units of deploy/systemd/
+  slurmctld slurmd slurm-client munge systemd
 )
 
 missing=()

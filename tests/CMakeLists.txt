@@ -40,4 +40,5 @@ set_tests_properties(test_run_file_python test_cli_errors_python PROPERTIES LABE
 
 add_subdirectory(service)
 add_subdirectory(e2e)
+add_subdirectory(slurm)
 add_subdirectory(bench)
