@@ -36,7 +36,12 @@ add_test(NAME test_run_file_python
 add_test(NAME test_cli_errors_python
          COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/python/test_cli_errors.py
                  --sim $<TARGET_FILE:rubble-sim>)
-set_tests_properties(test_run_file_python test_cli_errors_python PROPERTIES LABELS "runner" TIMEOUT 600)
+# The trade-study command on a study small enough for CI (the real one is a benchmark).
+add_test(NAME test_trade_study_python
+         COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/python/test_trade_study.py
+                 --sim $<TARGET_FILE:rubble-sim>)
+set_tests_properties(test_run_file_python test_cli_errors_python test_trade_study_python PROPERTIES
+                     LABELS "runner" TIMEOUT 600)
 
 add_subdirectory(service)
 add_subdirectory(e2e)
