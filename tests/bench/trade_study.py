@@ -31,6 +31,7 @@ trade_study_cost.csv (one row per variant), the printed table, and error_vs_cost
 import argparse
 import concurrent.futures
 import csv
+import json
 import math
 import os
 import subprocess
@@ -138,7 +139,8 @@ def shear(args, seed, variant, packing, runs):
         row = {a: float(s[a]) for a, _, _ in STATISTICS}
         row.update(wall=float(m["wall_time"]), particle_steps=float(s["particle_steps"]),
                    steps=float(s["steps"]), time_step=float(s["time_step"]),
-                   critical_time_step=float(s["critical_time_step"]))
+                   critical_time_step=float(s["critical_time_step"]),
+                   shear_rate=float(json.loads(m["fidelity"])["shear_rate"]))
     return row
 
 
@@ -167,14 +169,14 @@ def analyse(args, vs, results):
         wall = sum(r["wall"] for r in rows)
         ps = sum(r["particle_steps"] for r in rows)
         ref_wall = sum(r["wall"] for r in ref)
-        rate = v.value if v.knob == "shear_rate" else {"paper": 0.02, "fast": 0.05, "draft": 0.1, "smoke": 0.2}.get(v.preset)
+        rate = rows[0]["shear_rate"]  # as the run recorded it (/meta fidelity)
         c = {"variant": v.name, "study": v.study, "cohesion_Pa": v.cohesion, "seeds": len(rows),
              "wall_s": wall, "wall_per_run_s": wall / len(rows), "particle_steps": ps,
              "particle_steps_per_s": ps / wall if wall > 0 else float("nan"),
              "speedup": ref_wall / wall if wall > 0 else float("nan"),
              "work_ratio": sum(r["particle_steps"] for r in ref) / ps,
              "time_step_s": rows[0]["time_step"], "dt_over_critical": rows[0]["time_step"] / rows[0]["critical_time_step"],
-             "inertial_number": inertial_number(args, rate) if rate else float("nan")}
+             "inertial_number": inertial_number(args, rate)}
         cost.append(c)
         for attr, label, unit in STATISTICS:
             xs = [r[attr] for r in rows]

@@ -18,22 +18,17 @@ Run with Debian's /usr/bin/python3 (h5py, grpcio):
                      [--stubs DIR] [--keep] [TEST ...]
 Every process started here is stopped at the end, whatever happens.
 """
-import argparse
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
 import sys
-import tempfile
-import time
-import traceback
 
-ARGS = None
+import cluster as e2e  # Cluster, wait_for, run_tests: tests/e2e/cluster.py
+from cluster import wait_for
+
 LEASE_SECONDS = 3
-CLIENT_TOKEN = "client-secret-e2e"
-WORKER_TOKEN = "worker-secret-e2e"
 
 # The basic campaign: one packing of large blocks, two shear runs at the smoke preset.
 BASIC = """
@@ -65,120 +60,6 @@ name = "slow"
 [set.vary]
 "breakage.cohesion" = [inf]
 """
-
-
-class Cluster:
-    """The server and workers of one test, in a temporary directory; stop() ends them all."""
-
-    def __init__(self, tmp):
-        self.tmp = tmp
-        self.procs = []  # (name, Popen, log file)
-        for name, token in (("client.token", CLIENT_TOKEN), ("worker.token", WORKER_TOKEN)):
-            with open(os.path.join(tmp, name), "w") as f:
-                f.write(token + "\n")
-        self.address = None
-        self.tls_ca = None  # set: the client and the workers connect with TLS, trusting this root
-
-    def start_server(self, tls=False):
-        port_file = os.path.join(self.tmp, "server.port")
-        args = [ARGS.server, "--listen", "127.0.0.1:0", "--port-file", port_file,
-                "--data-dir", os.path.join(self.tmp, "data"),
-                "--client-token-file", os.path.join(self.tmp, "client.token"),
-                "--worker-token-file", os.path.join(self.tmp, "worker.token"),
-                "--lease-seconds", str(LEASE_SECONDS)]
-        if tls:
-            args += ["--tls-cert", self.tls_cert, "--tls-key", self.tls_key]
-        proc = self._spawn("server", args)
-        deadline = time.monotonic() + 30
-        while not (os.path.exists(port_file) and open(port_file).read().strip()):
-            if proc.poll() is not None:
-                raise AssertionError(f"rubble-server exited with {proc.returncode}:\n{self.log('server')}")
-            if time.monotonic() > deadline:
-                raise AssertionError("rubble-server did not write its port file")
-            time.sleep(0.05)
-        self.address = "127.0.0.1:" + open(port_file).read().strip()
-
-    def start_worker(self, name):
-        args = [ARGS.worker, "--server", self.address, "--token-file", os.path.join(self.tmp, "worker.token"),
-                "--name", name, "--poll-seconds", "0.3", "--work-dir", os.path.join(self.tmp, "work-" + name)]
-        if self.tls_ca:
-            args += ["--tls-ca", self.tls_ca]
-        return self._spawn(name, args)
-
-    def make_certificate(self):
-        """A self-signed certificate for 127.0.0.1, which the client and workers then trust."""
-        self.tls_cert = os.path.join(self.tmp, "cert.pem")
-        self.tls_key = os.path.join(self.tmp, "key.pem")
-        subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
-                        "-keyout", self.tls_key, "-out", self.tls_cert, "-subj", "/CN=localhost",
-                        "-addext", "subjectAltName=IP:127.0.0.1,DNS:localhost"],
-                       check=True, capture_output=True)
-        self.tls_ca = self.tls_cert
-
-    def _spawn(self, name, args):
-        log = open(os.path.join(self.tmp, name + ".log"), "w")
-        proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT)
-        self.procs.append((name, proc, log))
-        return proc
-
-    def log(self, name):
-        with open(os.path.join(self.tmp, name + ".log")) as f:
-            return f.read()
-
-    def stop(self):
-        # Workers first (SIGTERM lets them release their leases), the server last.
-        for name, proc, log in reversed(self.procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-            log.close()
-        self.procs = []
-
-    # ---- the client ------------------------------------------------------------------------
-    def rubble(self, *args, expect=0, timeout=120, token=True, tls=True):
-        cmd = [ARGS.client, "--server", self.address]
-        if token:
-            cmd += ["--token-file", os.path.join(self.tmp, "client.token")]
-        if tls and self.tls_ca:
-            cmd += ["--tls-ca", self.tls_ca]
-        cmd += list(args)
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-        if expect is not None and r.returncode != expect:
-            raise AssertionError(f"{' '.join(cmd)}: exit {r.returncode}, expected {expect}\n"
-                                 f"stdout:\n{r.stdout}\nstderr:\n{r.stderr}")
-        return r
-
-    def submit(self, text, name):
-        path = os.path.join(self.tmp, name + ".toml")
-        with open(path, "w") as f:
-            f.write(text)
-        out = self.rubble("submit", path).stdout
-        m = re.search(r"^campaign ([0-9a-f]+) ", out, re.M)
-        assert m, f"no campaign id in: {out}"
-        return m.group(1), out, path
-
-    def runs(self, campaign, *extra):
-        return json.loads(self.rubble("runs", "--campaign", campaign, "--format", "json", *extra).stdout)
-
-    def watch(self, campaign, timeout=600, state="done"):
-        r = self.rubble("status", campaign, "--watch", timeout=timeout)
-        assert f'": {state}, ' in r.stdout, r.stdout
-        return r.stdout
-
-
-def wait_for(predicate, timeout, what, interval=0.1):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(interval)
 
 
 def shear_run(cluster, campaign):
@@ -260,7 +141,7 @@ def test_basic(cluster):
         f.write(BASIC.replace('"loading.pressure"', '"loading.presure"'))
     r = cluster.rubble("submit", bad, expect=2)
     assert "loading.presure" in r.stderr and r.stderr.startswith("rubble: invalid input: "), r.stderr
-    r = subprocess.run([ARGS.client, "--server", "127.0.0.1:1", "status"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([e2e.ARGS.client, "--server", "127.0.0.1:1", "status"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 5 and r.stderr.startswith("rubble: unavailable: "), (r.returncode, r.stderr)
 
     # Idle workers stop cleanly on SIGTERM.
@@ -370,40 +251,5 @@ def test_cancel(cluster):
 TESTS = [test_basic, test_kill9, test_sigterm, test_stale_lease, test_cancel, test_tls]
 
 
-def main():
-    global ARGS
-    p = argparse.ArgumentParser()
-    for flag in ("--server", "--worker", "--client"):
-        p.add_argument(flag, required=True)
-    # The Python stubs of the contract: accepted like the service tests take them, but this test
-    # talks to the server only through the `rubble` client, as a user does.
-    p.add_argument("--stubs")
-    p.add_argument("--keep", action="store_true", help="keep the temporary directories")
-    p.add_argument("tests", nargs="*")
-    ARGS = p.parse_args()
-    selected = [t for t in TESTS if not ARGS.tests or t.__name__ in ARGS.tests]
-    failed = []
-    for test in selected:
-        tmp = tempfile.mkdtemp(prefix=f"rubble-e2e-{test.__name__}-")
-        cluster = Cluster(tmp)
-        start = time.monotonic()
-        try:
-            test(cluster)
-            print(f"ok    {test.__name__} ({time.monotonic() - start:.1f} s)", flush=True)
-        except Exception:
-            failed.append(test.__name__)
-            print(f"FAIL  {test.__name__} ({time.monotonic() - start:.1f} s)\n{traceback.format_exc()}", flush=True)
-            for name, _, _ in cluster.procs:
-                print(f"---- {name}.log (last lines)\n" + "\n".join(cluster.log(name).splitlines()[-30:]))
-        finally:
-            cluster.stop()
-            if ARGS.keep or test.__name__ in failed:
-                print(f"      files kept in {tmp}")
-            else:
-                shutil.rmtree(tmp, ignore_errors=True)
-    print(f"{len(selected) - len(failed)} of {len(selected)} passed")
-    return 1 if failed else 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(e2e.run_tests(TESTS, make_cluster=lambda tmp: e2e.Cluster(tmp, lease_seconds=LEASE_SECONDS)))

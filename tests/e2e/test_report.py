@@ -22,23 +22,14 @@ Run with Debian's /usr/bin/python3 (grpcio, h5py, matplotlib, numpy, scipy):
   test_report.py --server rubble-server --worker rubble-worker --client rubble --stubs DIR [--keep]
 Every process started here is stopped at the end, whatever happens.
 """
-import argparse
 import csv
 import math
 import os
-import re
-import shutil
-import signal
-import subprocess
 import sys
-import tempfile
 import time
-import traceback
 import xml.etree.ElementTree as ET
 
-ARGS = None
-CLIENT_TOKEN = "client-secret-report"
-WORKER_TOKEN = "worker-secret-report"
+import cluster as e2e  # Cluster, run_tests: tests/e2e/cluster.py
 
 CAMPAIGN = """
 name = "e2e-report"
@@ -78,77 +69,16 @@ CSVS = ["configurations", "runs", "mohr_coulomb", "mohr_coulomb_points", "streng
         "strength_effect_points", "box_length_effect", "box_length_effect_points", "shear_force_records"]
 
 
-class Cluster:
-    """The server and workers of the test, in a temporary directory; stop() ends them all."""
-
-    def __init__(self, tmp):
-        self.tmp = tmp
-        self.procs = []  # (name, Popen, log file)
-        for name, token in (("client.token", CLIENT_TOKEN), ("worker.token", WORKER_TOKEN)):
-            with open(os.path.join(tmp, name), "w") as f:
-                f.write(token + "\n")
-        self.address = None
-
-    def start_server(self):
-        port_file = os.path.join(self.tmp, "server.port")
-        proc = self._spawn("server", [ARGS.server, "--listen", "127.0.0.1:0", "--port-file", port_file,
-                                      "--data-dir", os.path.join(self.tmp, "data"),
-                                      "--client-token-file", os.path.join(self.tmp, "client.token"),
-                                      "--worker-token-file", os.path.join(self.tmp, "worker.token")])
-        deadline = time.monotonic() + 30
-        while not (os.path.exists(port_file) and open(port_file).read().strip()):
-            if proc.poll() is not None:
-                raise AssertionError(f"rubble-server exited with {proc.returncode}:\n{self.log('server')}")
-            if time.monotonic() > deadline:
-                raise AssertionError("rubble-server did not write its port file")
-            time.sleep(0.05)
-        self.address = "127.0.0.1:" + open(port_file).read().strip()
-
-    def start_worker(self, name):
-        return self._spawn(name, [ARGS.worker, "--server", self.address,
-                                  "--token-file", os.path.join(self.tmp, "worker.token"), "--name", name,
-                                  "--until-drained", "--poll-seconds", "0.3",
-                                  "--work-dir", os.path.join(self.tmp, "work-" + name)])
-
-    def _spawn(self, name, args):
-        log = open(os.path.join(self.tmp, name + ".log"), "w")
-        proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT)
-        self.procs.append((name, proc, log))
-        return proc
-
-    def log(self, name):
-        with open(os.path.join(self.tmp, name + ".log")) as f:
-            return f.read()
-
-    def stop(self):
-        for name, proc, log in reversed(self.procs):  # workers first, the server last
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-            log.close()
-        self.procs = []
-
-    def rubble(self, *args, expect=0, timeout=300, env=None):
-        cmd = [ARGS.client, "--server", self.address, "--token-file", os.path.join(self.tmp, "client.token")]
-        cmd += list(args)
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                           env=None if env is None else {**os.environ, **env})
-        if expect is not None and r.returncode != expect:
-            raise AssertionError(f"{' '.join(cmd)}: exit {r.returncode}, expected {expect}\n"
-                                 f"stdout:\n{r.stdout}\nstderr:\n{r.stderr}")
-        return r
+class ReportCluster(e2e.Cluster):
+    """The shared test cluster (tests/e2e/cluster.py) with an independent client: the stubs."""
 
     def stubs(self):
         """GetAnalysis and ListRuns straight from the generated Python stubs (an independent client)."""
-        sys.path.insert(0, ARGS.stubs)
+        sys.path.insert(0, e2e.ARGS.stubs)
         import grpc
         from rubble.v1 import rubble_pb2 as pb, rubble_pb2_grpc as rpc
         channel = grpc.insecure_channel(self.address)
-        md = [("authorization", f"Bearer {CLIENT_TOKEN}")]
+        md = [("authorization", f"Bearer {e2e.CLIENT_TOKEN}")]
         return pb, rpc.CampaignServiceStub(channel), rpc.RunServiceStub(channel), md, channel
 
 
@@ -403,14 +333,9 @@ def check_records(out, cluster):
 def test_report(cluster):
     t0 = time.monotonic()
     cluster.start_server()
-    path = os.path.join(cluster.tmp, "campaign.toml")
-    with open(path, "w") as f:
-        f.write(CAMPAIGN)
-    out = cluster.rubble("submit", path).stdout
-    m = re.search(r"^campaign ([0-9a-f]+) ", out, re.M)
-    assert m and "34 shear runs + 12 packings" in out, out
-    campaign = m.group(1)
-    workers = [cluster.start_worker("w1"), cluster.start_worker("w2")]
+    campaign, out, _ = cluster.submit(CAMPAIGN, "campaign")
+    assert "34 shear runs + 12 packings" in out, out
+    workers = [cluster.start_worker("w1", until_drained=True), cluster.start_worker("w2", until_drained=True)]
     for w in workers:
         assert w.wait(timeout=600) == 0, f"worker exited with {w.returncode}"
     status = cluster.rubble("status", campaign).stdout
@@ -475,37 +400,5 @@ def test_report(cluster):
 TESTS = [test_report]
 
 
-def main():
-    global ARGS
-    p = argparse.ArgumentParser()
-    for flag in ("--server", "--worker", "--client", "--stubs"):
-        p.add_argument(flag, required=True)
-    p.add_argument("--keep", action="store_true", help="keep the temporary directories")
-    p.add_argument("tests", nargs="*")
-    ARGS = p.parse_args()
-    selected = [t for t in TESTS if not ARGS.tests or t.__name__ in ARGS.tests]
-    failed = []
-    for test in selected:
-        tmp = tempfile.mkdtemp(prefix=f"rubble-e2e-{test.__name__}-")
-        cluster = Cluster(tmp)
-        start = time.monotonic()
-        try:
-            test(cluster)
-            print(f"ok    {test.__name__} ({time.monotonic() - start:.1f} s)", flush=True)
-        except Exception:
-            failed.append(test.__name__)
-            print(f"FAIL  {test.__name__} ({time.monotonic() - start:.1f} s)\n{traceback.format_exc()}", flush=True)
-            for name, _, _ in cluster.procs:
-                print(f"---- {name}.log (last lines)\n" + "\n".join(cluster.log(name).splitlines()[-30:]))
-        finally:
-            cluster.stop()
-            if ARGS.keep or test.__name__ in failed:
-                print(f"      files kept in {tmp}")
-            else:
-                shutil.rmtree(tmp, ignore_errors=True)
-    print(f"{len(selected) - len(failed)} of {len(selected)} passed")
-    return 1 if failed else 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(e2e.run_tests(TESTS, make_cluster=ReportCluster, stubs_required=True))

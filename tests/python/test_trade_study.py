@@ -27,6 +27,9 @@ import h5py
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 STUDY = os.path.join(os.path.dirname(HERE), "bench", "trade_study.py")
+sys.path.insert(0, os.path.dirname(STUDY))
+from trade_study import slug  # noqa: E402  (the study's file names; the numbers are recomputed here)
+
 STATS = {"S_mean": "mean_shear_force", "S_max": "max_shear_force", "tauR_mean": "mean_shear_resistance",
          "tauR_max": "max_shear_strength", "breakage": "breakage_events"}
 ARGS = ["--size", "large", "--seeds", "1,2", "--max-shear", "0.006", "--presets", "paper,smoke",
@@ -49,10 +52,6 @@ def mean_se(xs):
     n = len(xs)
     m = sum(xs) / n
     return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1) / n)
-
-
-def slug(text):
-    return "".join(ch if ch.isalnum() or ch in ".-" else "_" for ch in text)
 
 
 def main():

@@ -1,0 +1,177 @@
+"""What the end-to-end tests share: a real rubble-server on 127.0.0.1 with fresh tokens, real
+rubble-worker processes and the `rubble` client, in one temporary directory per test
+(`Cluster`), and the runner of a test file's tests (`run_tests`). Every process a Cluster
+starts is stopped by `stop()`, whatever happens.
+"""
+import argparse
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import tempfile
+import time
+import traceback
+
+ARGS = None  # the command line of the test file: --server, --worker, --client, --stubs, --keep
+CLIENT_TOKEN = "client-secret-e2e"
+WORKER_TOKEN = "worker-secret-e2e"
+
+
+class Cluster:
+    """The server and workers of one test, in a temporary directory; stop() ends them all."""
+
+    def __init__(self, tmp, lease_seconds=None):
+        self.tmp = tmp
+        self.lease_seconds = lease_seconds  # the server's --lease-seconds (None: its default)
+        self.procs = []  # (name, Popen, log file)
+        for name, token in (("client.token", CLIENT_TOKEN), ("worker.token", WORKER_TOKEN)):
+            with open(os.path.join(tmp, name), "w") as f:
+                f.write(token + "\n")
+        self.address = None
+        self.tls_ca = None  # set: the client and the workers connect with TLS, trusting this root
+
+    def start_server(self, tls=False):
+        port_file = os.path.join(self.tmp, "server.port")
+        args = [ARGS.server, "--listen", "127.0.0.1:0", "--port-file", port_file,
+                "--data-dir", os.path.join(self.tmp, "data"),
+                "--client-token-file", os.path.join(self.tmp, "client.token"),
+                "--worker-token-file", os.path.join(self.tmp, "worker.token")]
+        if self.lease_seconds is not None:
+            args += ["--lease-seconds", str(self.lease_seconds)]
+        if tls:
+            args += ["--tls-cert", self.tls_cert, "--tls-key", self.tls_key]
+        proc = self._spawn("server", args)
+        deadline = time.monotonic() + 30
+        while not (os.path.exists(port_file) and open(port_file).read().strip()):
+            if proc.poll() is not None:
+                raise AssertionError(f"rubble-server exited with {proc.returncode}:\n{self.log('server')}")
+            if time.monotonic() > deadline:
+                raise AssertionError("rubble-server did not write its port file")
+            time.sleep(0.05)
+        self.address = "127.0.0.1:" + open(port_file).read().strip()
+
+    def start_worker(self, name, until_drained=False):
+        args = [ARGS.worker, "--server", self.address, "--token-file", os.path.join(self.tmp, "worker.token"),
+                "--name", name, "--poll-seconds", "0.3", "--work-dir", os.path.join(self.tmp, "work-" + name)]
+        if until_drained:
+            args.append("--until-drained")
+        if self.tls_ca:
+            args += ["--tls-ca", self.tls_ca]
+        return self._spawn(name, args)
+
+    def make_certificate(self):
+        """A self-signed certificate for 127.0.0.1, which the client and workers then trust."""
+        self.tls_cert = os.path.join(self.tmp, "cert.pem")
+        self.tls_key = os.path.join(self.tmp, "key.pem")
+        subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
+                        "-keyout", self.tls_key, "-out", self.tls_cert, "-subj", "/CN=localhost",
+                        "-addext", "subjectAltName=IP:127.0.0.1,DNS:localhost"],
+                       check=True, capture_output=True)
+        self.tls_ca = self.tls_cert
+
+    def _spawn(self, name, args):
+        log = open(os.path.join(self.tmp, name + ".log"), "w")
+        proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT)
+        self.procs.append((name, proc, log))
+        return proc
+
+    def log(self, name):
+        with open(os.path.join(self.tmp, name + ".log")) as f:
+            return f.read()
+
+    def stop(self):
+        # Workers first (SIGTERM lets them release their leases), the server last.
+        for name, proc, log in reversed(self.procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            log.close()
+        self.procs = []
+
+    # ---- the client ------------------------------------------------------------------------
+    def rubble(self, *args, expect=0, timeout=120, token=True, tls=True, env=None):
+        cmd = [ARGS.client, "--server", self.address]
+        if token:
+            cmd += ["--token-file", os.path.join(self.tmp, "client.token")]
+        if tls and self.tls_ca:
+            cmd += ["--tls-ca", self.tls_ca]
+        cmd += list(args)
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                           env=None if env is None else {**os.environ, **env})
+        if expect is not None and r.returncode != expect:
+            raise AssertionError(f"{' '.join(cmd)}: exit {r.returncode}, expected {expect}\n"
+                                 f"stdout:\n{r.stdout}\nstderr:\n{r.stderr}")
+        return r
+
+    def submit(self, text, name):
+        path = os.path.join(self.tmp, name + ".toml")
+        with open(path, "w") as f:
+            f.write(text)
+        out = self.rubble("submit", path).stdout
+        m = re.search(r"^campaign ([0-9a-f]+) ", out, re.M)
+        assert m, f"no campaign id in: {out}"
+        return m.group(1), out, path
+
+    def runs(self, campaign, *extra):
+        return json.loads(self.rubble("runs", "--campaign", campaign, "--format", "json", *extra).stdout)
+
+    def watch(self, campaign, timeout=600, state="done"):
+        r = self.rubble("status", campaign, "--watch", timeout=timeout)
+        assert f'": {state}, ' in r.stdout, r.stdout
+        return r.stdout
+
+
+def wait_for(predicate, timeout, what, interval=0.1):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(interval)
+
+
+
+def run_tests(tests, make_cluster=Cluster, stubs_required=False):
+    """Runs the selected tests of a file (all, or those named on the command line), each with a
+    fresh Cluster in its own temporary directory (kept with --keep or when the test fails)."""
+    global ARGS
+    p = argparse.ArgumentParser()
+    for flag in ("--server", "--worker", "--client"):
+        p.add_argument(flag, required=True)
+    # The generated Python stubs of the contract (build/proto/python), for tests that check the
+    # client's output against the RPCs themselves.
+    p.add_argument("--stubs", required=stubs_required)
+    p.add_argument("--keep", action="store_true", help="keep the temporary directories")
+    p.add_argument("tests", nargs="*")
+    ARGS = p.parse_args()
+    selected = [t for t in tests if not ARGS.tests or t.__name__ in ARGS.tests]
+    failed = []
+    for test in selected:
+        tmp = tempfile.mkdtemp(prefix=f"rubble-e2e-{test.__name__}-")
+        cluster = make_cluster(tmp)
+        start = time.monotonic()
+        try:
+            test(cluster)
+            print(f"ok    {test.__name__} ({time.monotonic() - start:.1f} s)", flush=True)
+        except Exception:
+            failed.append(test.__name__)
+            print(f"FAIL  {test.__name__} ({time.monotonic() - start:.1f} s)\n{traceback.format_exc()}", flush=True)
+            for name, _, _ in cluster.procs:
+                print(f"---- {name}.log (last lines)\n" + "\n".join(cluster.log(name).splitlines()[-30:]))
+        finally:
+            cluster.stop()
+            if ARGS.keep or test.__name__ in failed:
+                print(f"      files kept in {tmp}")
+            else:
+                shutil.rmtree(tmp, ignore_errors=True)
+    print(f"{len(selected) - len(failed)} of {len(selected)} passed")
+    return 1 if failed else 0
+
