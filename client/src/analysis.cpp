@@ -131,20 +131,8 @@ void csv_box_length(const v1::CampaignAnalysis& a) {
     std::vector<std::string> row = {f.key(), f.quantity(), fmt::format("{}", f.points()), exact(f.block_width()),
                                     list(f.box_length()), list(f.x()), list(f.cohesion()), list(f.cohesion_se()),
                                     list(f.friction_angle()), list(f.friction_angle_se())};
-    if (f.has_cohesion_fit()) {
-      const auto& c = f.cohesion_fit();
-      row.insert(row.end(), {exact(c.a()), exact(c.a_se()), exact(c.b()), exact(c.b_se()), exact(c.k()),
-                             exact(c.k_se()), exact(c.residual_sd()), c.converged() ? "true" : "false"});
-    } else {
-      row.insert(row.end(), 8, "");
-    }
-    if (f.has_friction_fit()) {
-      const auto& l = f.friction_fit();
-      row.insert(row.end(), {exact(l.intercept()), exact(l.intercept_se()), exact(l.slope()), exact(l.slope_se()),
-                             exact(l.r_squared())});
-    } else {
-      row.insert(row.end(), 5, "");
-    }
+    const std::vector<std::string> fits = box_length_fit_cells(f);
+    row.insert(row.end(), fits.begin(), fits.end());
     fmt::print("{}", csv_line(row));
   }
 }

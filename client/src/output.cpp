@@ -138,4 +138,23 @@ v1::JobKind parse_job_kind(const std::string& name) {
 
 std::string exact(double x) { return fmt::format("{}", x); }
 
+std::vector<std::string> box_length_fit_cells(const v1::BoxLengthFit& f) {
+  std::vector<std::string> cells;
+  if (f.has_cohesion_fit()) {
+    const auto& c = f.cohesion_fit();
+    cells = {exact(c.a()), exact(c.a_se()), exact(c.b()), exact(c.b_se()), exact(c.k()), exact(c.k_se()),
+             exact(c.residual_sd()), c.converged() ? "true" : "false"};
+  } else {
+    cells.assign(8, "");
+  }
+  if (f.has_friction_fit()) {
+    const auto& l = f.friction_fit();
+    cells.insert(cells.end(), {exact(l.intercept()), exact(l.intercept_se()), exact(l.slope()), exact(l.slope_se()),
+                               exact(l.r_squared())});
+  } else {
+    cells.insert(cells.end(), 5, "");
+  }
+  return cells;
+}
+
 }  // namespace rubble::client

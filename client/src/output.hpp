@@ -51,4 +51,9 @@ v1::JobKind parse_job_kind(const std::string& name);
 // Shortest text that reads back to the same double ("inf" for infinity): CSV cells.
 std::string exact(double x);
 
+// The CSV cells of a box-length fit's two fits: a, a_se, b, b_se, k, k_se, residual_sd,
+// converged of c_R(x), then intercept, intercept_se, slope, slope_se, r_squared of φ_R(x);
+// empty cells for a fit there were too few box lengths for.
+std::vector<std::string> box_length_fit_cells(const v1::BoxLengthFit& f);
+
 }  // namespace rubble::client

@@ -326,20 +326,8 @@ void write_box_length(const fs::path& dir, const Data& d) {
                   "friction_angle_se_deg", "mohr_coulomb_key"});
   for (const auto& b : d.analysis.box_length_effect()) {
     std::vector<std::string> row = {b.key(), b.quantity(), count(b.points()), exact(b.block_width())};
-    if (b.has_cohesion_fit()) {
-      const auto& c = b.cohesion_fit();
-      row.insert(row.end(), {exact(c.a()), exact(c.a_se()), exact(c.b()), exact(c.b_se()), exact(c.k()),
-                             exact(c.k_se()), exact(c.residual_sd()), c.converged() ? "true" : "false"});
-    } else {
-      row.insert(row.end(), 8, "");
-    }
-    if (b.has_friction_fit()) {
-      const auto& f = b.friction_fit();
-      row.insert(row.end(), {exact(f.intercept()), exact(f.intercept_se()), exact(f.slope()), exact(f.slope_se()),
-                             exact(f.r_squared())});
-    } else {
-      row.insert(row.end(), 5, "");
-    }
+    const std::vector<std::string> cells = box_length_fit_cells(b);
+    row.insert(row.end(), cells.begin(), cells.end());
     fits.row(row);
     for (int k = 0; k < b.points(); ++k)
       points.row({b.key(), b.quantity(), exact(b.box_length(k)), exact(b.x(k)), exact(b.cohesion(k)),
