@@ -613,6 +613,8 @@ void for_each_summary_value(Summary& s, F&& f) {
   f("mean_shear_resistance", "Pa", s.window.mean_shear_resistance);
   f("max_shear_strength", "Pa", s.window.max_shear_strength);
   f("breakage_events", "1", s.breakage_events);
+  f("breakage_events_before_shearing", "1", s.breakage_events_before_shearing);
+  f("breakage_events_during_shearing", "1", s.breakage_events_during_shearing);
   f("initial_particles", "1", s.initial_particles);
   f("final_particles", "1", s.final_particles);
   f("porosity", "1", s.porosity);
@@ -622,6 +624,7 @@ void for_each_summary_value(Summary& s, F&& f) {
   f("time_step", "s", s.time_step);
   f("critical_time_step", "s", s.critical_time_step);
   f("consolidation_time", "s", s.consolidation_time);
+  f("shear_start_time", "s", s.shear_start_time);
   f("steps", "1", s.steps);
   f("particle_steps", "1", s.particle_steps);
   f("engine_steps", "1", s.engine.steps);

@@ -516,6 +516,8 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
       measure_porosity(world, L, t, std::max(params.packing.block.width, params.packing.block.height)).porosity;
   result.summary.time_step = e.time_step;
   result.summary.critical_time_step = world.critical_time_step();
+  result.summary.shear_start_time = world.time();
+  result.summary.breakage_events_before_shearing = world.breakage_events().size();
 
   // Shearing: the upper half moves at δ̇; samples are interval means over Δδ.
   const std::uint32_t upper[] = {walls.upper_left, walls.upper_right, walls.upper_flange};
@@ -598,6 +600,7 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
   sum.window = window_statistics(s.shear_displacement, s.shear_force, s.shear_area, window);
   sum.window.window = params.analysis_window;
   sum.breakage_events = result.events.size();
+  sum.breakage_events_during_shearing = sum.breakage_events - sum.breakage_events_before_shearing;
   sum.final_particles = world.particle_count();
   sum.porosity = packing.porosity;
   sum.dilation = lid < 0 ? 0.0 : s.lid_height.back() - sum.lid_height_consolidated;

@@ -197,6 +197,11 @@ struct ParticleSnapshot {
 struct ShearRunSummary {
   WindowStats window;                // S̄, Sᵐ, τ̄_R, τ_Rᵐ over [0, δ_w]
   std::uint64_t breakage_events = 0;
+  // Of those, the events before shearing starts (release of the packing at the run's material
+  // and consolidation under the lid) and during shearing: the experiment, not the preparation,
+  // should decide what breaks.
+  std::uint64_t breakage_events_before_shearing = 0;
+  std::uint64_t breakage_events_during_shearing = 0;
   std::uint64_t initial_particles = 0;
   std::uint64_t final_particles = 0;
   double porosity = 0.0;             // of the packing
@@ -208,6 +213,7 @@ struct ShearRunSummary {
   double time_step = 0.0;            // Δt used, s
   double critical_time_step = 0.0;   // at the start of shearing, s
   double consolidation_time = 0.0;   // s simulated
+  double shear_start_time = 0.0;     // simulated time at which shearing starts, s
   std::uint64_t steps = 0;           // consolidation + shearing
   std::uint64_t particle_steps = 0;
   EngineCounters engine;             // work counters of the run
