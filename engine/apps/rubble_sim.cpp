@@ -135,20 +135,21 @@ void print_packing(const Packing& k, double wall) {
   fmt::print("packing: {} blocks ({} x {} x {} mm, {}), L x H = {} x {} m, seed {}\n", k.particles.size(),
              k.params.block.width * 1e3, k.params.block.height * 1e3, k.params.block.thickness * 1e3,
              k.params.size_class, k.params.box_length, k.params.box_height, k.params.seed);
-  fmt::print("  porosity             {:.4f} (target {:.4f} ± {:.4f}: {}); after deposition {:.4f}\n", k.porosity,
-             k.params.target_porosity, k.params.porosity_tolerance, k.reached_target ? "reached" : "NOT reached",
-             k.porosity_after_deposition);
-  fmt::print("  surface height       {:.4f} m\n", k.surface_height);
-  fmt::print("  simulated            deposition {:.3f} s, vibration {:.3f} s, settling {:.3f} s ({} steps)\n",
-             k.deposition_time, k.vibration_time, k.settle_time, k.steps);
+  if (k.params.fills_to_height()) {
+    fmt::print("  porosity             {:.4f} (box filled to its height: {} blocks deposited, {} struck off); "
+               "after deposition {:.4f}\n",
+               k.porosity, k.blocks_placed, k.blocks_removed, k.porosity_after_deposition);
+  } else {
+    fmt::print("  porosity             {:.4f} (target {:.4f} ± {:.4f}); after deposition {:.4f}\n", k.porosity,
+               k.params.target_porosity, k.params.porosity_tolerance, k.porosity_after_deposition);
+  }
+  fmt::print("  surface height       {:.4f} m (box height {} m)\n", k.surface_height, k.params.box_height);
+  fmt::print("  simulated            deposition {:.3f} s, vibration {:.3f} s, settling {:.3f} s, at rest after "
+             "{:.3f} s more at mu_c = {} (largest speed {:.2g} m/s) ({} steps)\n",
+             k.deposition_time, k.vibration_time, k.settle_time, k.rest_time, k.params.engine.friction_particle,
+             k.rest_speed, k.steps);
   fmt::print("  wall time            {:.2f} s, {:.3g} particle-steps/s\n", wall,
              static_cast<double>(k.particle_steps) / std::max(wall, 1e-9));
-  if (!k.reached_target)
-    fmt::print(stderr,
-               "rubble-sim: warning: the packing's porosity {:.4f} is outside target {:.4f} ± {:.4f} "
-               "(the preparation cannot make this bed looser or the vibration time limit passed); "
-               "the achieved value is recorded\n",
-               k.porosity, k.params.target_porosity, k.params.porosity_tolerance);
 }
 
 int cmd_pack(const std::string& file, const std::string& out, int threads) {
@@ -174,9 +175,19 @@ void print_summary(const ShearRunSummary& s, const std::string& preset, double w
   fmt::print("  max shear force Sᵐ   {:.3f} N\n", s.window.max_shear_force);
   fmt::print("  mean resistance τ̄_R  {:.1f} Pa\n", s.window.mean_shear_resistance);
   fmt::print("  max strength τ_Rᵐ    {:.1f} Pa\n", s.window.max_shear_strength);
-  fmt::print("  breakage events      {} (particles {} -> {})\n", s.breakage_events, s.initial_particles,
+  fmt::print("  breakage events      {} ({} before shearing, {} during; particles {} -> {})\n", s.breakage_events,
+             s.breakage_events_before_shearing, s.breakage_events_during_shearing, s.initial_particles,
              s.final_particles);
-  fmt::print("  porosity             {:.4f} after consolidation\n", s.porosity_consolidated);
+  fmt::print("  porosity             {:.4f} of the packing, {:.4f} after consolidation ({:+.4f})\n", s.porosity,
+             s.porosity_consolidated, s.porosity_consolidated - s.porosity);
+  const BreakageCounters& b = s.breakage;
+  fmt::print("  fragment time step   {}: {} fragments mass-scaled (+{:.3g} kg), {} step reductions (smallest "
+             "step {:.3e} s), {} splits refused for the step\n",
+             s.fragment_time_step, b.mass_scaled_fragments, b.added_mass, b.time_step_reductions,
+             b.smallest_time_step, b.refused_time_step);
+  fmt::print("  fragments not made   {} particles failed with every admissible plane refused ({} sliver lines "
+             "skipped)\n",
+             b.refused_failures, b.sliver_planes);
   fmt::print("  dilation             {:.3e} m (lid at {:.4f} m after consolidation)\n", s.dilation,
              s.lid_height_consolidated);
   fmt::print("  time step            {:.3e} s (critical {:.3e} s)\n", s.time_step, s.critical_time_step);
@@ -227,15 +238,16 @@ int cmd_shear(const std::string& file, const std::string& out, const std::string
     fmt::print("  shearing             {:.2f} s per cm of δ, {:.3g} particle-steps/s; δ_max = 0.4 m would take {}\n",
                per_metre * 0.01, shear_rate, format_duration(per_metre * 0.4));
   fmt::print("  written              {}\n", out);
-  // Breakage the time step held back: a fragment is made only when its own critical step is at
-  // least Δt / time_step_safety, so a coarse Δt quietly turns breakage off (README, trade study).
+  // Breakage the time step held back (fidelity.fragment_time_step = "refuse" only): a fragment
+  // is then made only when its own critical step is at least Δt / time_step_safety.
   const BreakageCounters& b = r.summary.breakage;
   if (b.refused_time_step > 0)
     fmt::print(stderr,
                "rubble-sim: warning: {} failing planes were refused because a fragment's critical step would be "
-               "below fidelity.time_step / {} = {:.3g} s ({} splits made); a smaller fidelity.time_step admits them\n",
+               "below fidelity.time_step / {} = {:.3g} s ({} splits made, {} particles left whole); "
+               "fidelity.fragment_time_step = \"mass_scaling\" or \"adaptive\" admits them\n",
                b.refused_time_step, p.engine.time_step_safety, r.summary.time_step / p.engine.time_step_safety,
-               b.splits);
+               b.splits, b.refused_failures);
   return 0;
 }
 
@@ -259,6 +271,17 @@ int cmd_summary(const std::string& file, bool json) {
     j["mean_shear_resistance"] = s.window.mean_shear_resistance;
     j["max_shear_strength"] = s.window.max_shear_strength;
     j["breakage_events"] = s.breakage_events;
+    j["breakage_events_before_shearing"] = s.breakage_events_before_shearing;
+    j["breakage_events_during_shearing"] = s.breakage_events_during_shearing;
+    j["fragment_time_step"] = s.fragment_time_step;
+    j["fragment_added_mass"] = s.breakage.added_mass;
+    j["mass_scaled_fragments"] = s.breakage.mass_scaled_fragments;
+    j["time_step_reductions"] = s.breakage.time_step_reductions;
+    j["smallest_time_step"] = s.breakage.smallest_time_step;
+    j["breakage_refused_failures"] = s.breakage.refused_failures;
+    j["breakage_refused_time_step"] = s.breakage.refused_time_step;
+    j["release_time"] = s.release_time;
+    j["shear_start_time"] = s.shear_start_time;
     j["initial_particles"] = s.initial_particles;
     j["final_particles"] = s.final_particles;
     j["porosity"] = s.porosity;
@@ -283,9 +306,11 @@ int cmd_summary(const std::string& file, bool json) {
 int cmd_presets() {
   for (const std::string& name : preset_names()) {
     const Fidelity f = preset(name);
-    fmt::print("{:<8} dt {:.2e} s{}  rate {} m/s  check every {} steps  mesh w*{}  sample {} m  δ_max {} m\n", name,
-               f.time_step, f.time_step_fraction > 0 ? fmt::format(" (fraction {})", f.time_step_fraction) : "",
-               f.shear_rate, f.breakage_check_interval, f.mesh_spacing, f.sample_interval, f.max_shear_displacement);
+    fmt::print("{:<8} dt {:.2e} s{}  rate {} m/s  check every {} steps  mesh w*{}  sample {} m  δ_max {} m  "
+               "small fragments: {}\n",
+               name, f.time_step, f.time_step_fraction > 0 ? fmt::format(" (fraction {})", f.time_step_fraction) : "",
+               f.shear_rate, f.breakage_check_interval, f.mesh_spacing, f.sample_interval, f.max_shear_displacement,
+               f.fragment_time_step);
   }
   return 0;
 }

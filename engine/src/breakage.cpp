@@ -112,6 +112,56 @@ struct Failing {
   Vec2 end;
 };
 
+// The two parts of a convex polygon cut by the infinite line through a and b, measured in plain
+// floating point (no polygon is built): the sliver test of a failing line. It is a filter only;
+// split_polygon (exact signs) decides, so borderline values pass to it.
+struct CutMeasure {
+  double area[2] = {0.0, 0.0};   // left, right of a -> b, m^2
+  double width[2] = {0.0, 0.0};  // smallest width of each part, m
+};
+
+// Smallest width of a convex ring (the least extent across any edge's normal), m.
+double ring_width(const Vec2* v, int n) {
+  double width = std::numeric_limits<double>::infinity();
+  for (int k = 0; k < n; ++k) {
+    const Vec2 e = v[(k + 1) % n] - v[k];
+    const double len = e.norm();
+    if (!(len > 0.0)) continue;
+    double extent = 0.0;
+    for (int q = 0; q < n; ++q) extent = std::max(extent, std::abs(cross(e, v[q] - v[k])));
+    width = std::min(width, extent / len);
+  }
+  return std::isfinite(width) ? width : 0.0;
+}
+
+double ring_area(const Vec2* v, int n) {
+  double twice = 0.0;
+  for (int k = 0; k < n; ++k) twice += cross(v[k], v[(k + 1) % n]);
+  return 0.5 * twice;
+}
+
+CutMeasure measure_cut(const ConvexPolygon& omega, const Vec2& a, const Vec2& b) {
+  const Vec2 d = b - a;
+  const int n = omega.size();
+  std::array<Vec2, 2 * kMaxPolygonVertices + 2> left{}, right{};
+  int nl = 0, nr = 0;
+  for (int k = 0; k < n; ++k) {
+    const Vec2 v = omega[k] - a, u = omega[(k + 1) % n] - a;
+    const double sv = cross(d, v), su = cross(d, u);
+    if (sv >= 0.0) left[static_cast<std::size_t>(nl++)] = v;
+    if (sv <= 0.0) right[static_cast<std::size_t>(nr++)] = v;
+    if ((sv > 0.0 && su < 0.0) || (sv < 0.0 && su > 0.0)) {
+      const Vec2 x = v + (sv / (sv - su)) * (u - v);
+      left[static_cast<std::size_t>(nl++)] = x;
+      right[static_cast<std::size_t>(nr++)] = x;
+    }
+  }
+  CutMeasure m;
+  if (nl >= 3) m.area[0] = ring_area(left.data(), nl), m.width[0] = ring_width(left.data(), nl);
+  if (nr >= 3) m.area[1] = ring_area(right.data(), nr), m.width[1] = ring_width(right.data(), nr);
+  return m;
+}
+
 // One edge of Omega as the search walks its mesh points on the fly (the same points, in the same
 // order and bit for bit, as boundary_mesh).
 struct MeshEdge {
@@ -138,10 +188,13 @@ void validate(const BreakageParams& p) {
                 "1 (fraction of the largest side)", 0.0, 0.05);
   require_range("min_fragment_area_fraction", p.min_fragment_area_fraction,
                 "1 (fraction of the parent's area)", 0.0, 0.49);
+  require_range("min_fragment_width_fraction", p.min_fragment_width_fraction,
+                "1 (fraction of the parent's largest side)", 0.0, 0.45);
   require_range("generation_limit", p.generation_limit, "generations", 0, 64);
   require_range("check_interval", p.check_interval, "steps", 1, 1.0e9);
-  require_range("max_admissibility_tries", p.max_admissibility_tries, "planes", 1, 1.0e6);
 }
+
+double polygon_width(const ConvexPolygon& p) { return ring_width(p.begin(), p.size()); }
 
 std::vector<Vec2> boundary_mesh(const ConvexPolygon& omega, double spacing) {
   std::vector<Vec2> pts;
@@ -263,6 +316,12 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   }
 
   std::vector<Failing> failing;  // allocates only when something fails
+  const double parent_area = area(omega);
+  const double min_area = p.min_fragment_area_fraction * parent_area;
+  const double min_width = p.min_fragment_width_fraction * longest_edge(omega);
+  // The filter lets borderline values through to the exact decision on the split.
+  const double sliver_filter = min_area * (1.0 - 1e-6);
+  const double width_filter = min_width * (1.0 - 1e-6);
   // The candidate of largest G / |d|^2 (for max_failure), and the G / |d|^2 above which F may
   // reach 0 (a hair below c t: the decision itself is made on F).
   double top_g = -std::numeric_limits<double>::infinity(), top_len2 = 1.0;
@@ -355,9 +414,17 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
           const PartResult r = part_failure(left_wins ? Vec2(lx, ly) : Vec2(rx, ry), d,
                                             static_cast<double>(side) * perp(d), inv, c, mu);
           if (r.failure >= 0.0) {
-            failing.push_back(
-                {r.failure, static_cast<int>(i), static_cast<int>(e.base + m), side, r.tau, r.sigma, kj});
             out.max_failure = std::max(out.max_failure, r.failure);
+            // Admissibility before F: a line that would cut a sliver (too small, or too thin to
+            // stay a body of its own under contact overlaps) is no candidate at all.
+            const CutMeasure cut = measure_cut(omega, o, kj);
+            if (std::min(cut.area[0], cut.area[1]) < sliver_filter ||
+                std::min(cut.width[0], cut.width[1]) < width_filter) {
+              ++out.slivers;
+            } else {
+              failing.push_back(
+                  {r.failure, static_cast<int>(i), static_cast<int>(e.base + m), side, r.tau, r.sigma, kj});
+            }
           }
         }
       }
@@ -370,21 +437,22 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
     out.max_failure = std::max(out.max_failure, r.failure);
   }
   out.skipped = static_cast<long>(n) * mesh_points - out.evaluated;
+  out.admissible_failing = static_cast<long>(failing.size());
   if (failing.empty()) return out;
 
   // Decreasing F; ties by load, then mesh index (the loop order), so the result is reproducible.
+  // The sliver filter has removed the slivers, so the first candidate is almost always the
+  // answer; the others are tried only when the exact split or the caller refuses it.
   std::sort(failing.begin(), failing.end(), [](const Failing& a, const Failing& b) {
     if (a.failure != b.failure) return a.failure > b.failure;
     if (a.load != b.load) return a.load < b.load;
     return a.mesh < b.mesh;
   });
-  const double min_area = p.min_fragment_area_fraction * area(omega);
-  int tries = 0;
   for (const Failing& cand : failing) {
-    if (tries++ >= p.max_admissibility_tries) break;  // give up for now: checked again next time
     const Load& o = loads[static_cast<std::size_t>(cand.load)];
     auto parts = split_polygon(omega, o.point, cand.end, min_area);
-    if (!parts || (admissible && !admissible(parts->first, parts->second))) {
+    if (!parts || polygon_width(parts->first) < min_width || polygon_width(parts->second) < min_width ||
+        (admissible && !admissible(parts->first, parts->second))) {
       ++out.rejected;
       continue;
     }

@@ -228,6 +228,7 @@ int read_knobs(TableReader& r, Fidelity& f) {
   set += r.number("mesh_spacing", "1 (fraction of w)", f.mesh_spacing);
   set += r.number("sample_interval", "m", f.sample_interval);
   set += r.number("max_shear_displacement", "m", f.max_shear_displacement);
+  set += r.text("fragment_time_step", f.fragment_time_step);
   return set;
 }
 
@@ -419,11 +420,13 @@ void read_packing(const toml::table& root, Source& src, ShearRunParams& p) {
   r.number("deposition_damping", "1/s", k.deposition_damping);
   r.number("vibration_amplitude", "m", k.vibration_amplitude);
   r.number("vibration_frequency", "Hz", k.vibration_frequency);
+  r.number("vibration_time", "s", k.vibration_time);
   r.number("vibration_burst", "s", k.vibration_burst);
   r.number("vibration_time_limit", "s", k.vibration_time_limit);
   r.number("deposition_time_limit", "s", k.deposition_time_limit);
   r.number("settle_time_limit", "s", k.settle_time_limit);
   r.number("settle_kinetic_energy", "J", k.settle_kinetic_energy);
+  r.number("rest_speed", "m/s", k.rest_speed);
   r.reject_unknown();
 }
 
@@ -448,6 +451,7 @@ void read_breakage(const toml::table& root, Source& src, ShearRunParams& p) {
   r.integer("generation_limit", std::numeric_limits<int>::min(), std::numeric_limits<int>::max(),
             "generations", b.generation_limit);
   r.number("min_fragment_area_fraction", "1", b.min_fragment_area_fraction);
+  r.number("min_fragment_width_fraction", "1", b.min_fragment_width_fraction);
   r.reject_unknown();
 }
 
@@ -544,6 +548,7 @@ std::string run_file_name(const std::string& field) {
       {"internal_friction", "breakage.friction"},
       {"generation_limit", "breakage.generation_limit"},
       {"min_fragment_area_fraction", "breakage.min_fragment_area_fraction"},
+      {"min_fragment_width_fraction", "breakage.min_fragment_width_fraction"},
       {"mesh_spacing", "fidelity.mesh_spacing"},
       {"check_interval", "fidelity.breakage_check_interval"},
   };
@@ -610,9 +615,9 @@ void fields(K& b, V& v) {
   v("min_line_fraction", b.min_line_fraction);
   v("boundary_band_fraction", b.boundary_band_fraction);
   v("min_fragment_area_fraction", b.min_fragment_area_fraction);
+  v("min_fragment_width_fraction", b.min_fragment_width_fraction);
   v("generation_limit", b.generation_limit);
   v("check_interval", b.check_interval);
-  v("max_admissibility_tries", b.max_admissibility_tries);
 }
 
 template <class F, class V>
@@ -627,6 +632,7 @@ void fields(F& f, V& v) {
   v("mesh_spacing", f.mesh_spacing);
   v("sample_interval", f.sample_interval);
   v("max_shear_displacement", f.max_shear_displacement);
+  v("fragment_time_step", f.fragment_time_step);
 }
 
 template <class P, class V>
@@ -643,11 +649,13 @@ void fields(P& p, V& v) {
   v("deposition_damping", p.deposition_damping);
   v("vibration_amplitude", p.vibration_amplitude);
   v("vibration_frequency", p.vibration_frequency);
+  v("vibration_time", p.vibration_time);
   v("vibration_burst", p.vibration_burst);
   v("vibration_time_limit", p.vibration_time_limit);
   v("deposition_time_limit", p.deposition_time_limit);
   v("settle_time_limit", p.settle_time_limit);
   v("settle_kinetic_energy", p.settle_kinetic_energy);
+  v("rest_speed", p.rest_speed);
   v("engine", p.engine);
 }
 

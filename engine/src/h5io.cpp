@@ -35,7 +35,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr int kFormatVersion = 1;
+constexpr int kFormatVersion = 2;  // 2: «7» (packing rest and strike-off record, fragment time step, events before/during shearing)
 constexpr const char* kPackingFormat = "rubble-packing";
 constexpr const char* kRunFormat = "rubble-run";
 
@@ -510,6 +510,12 @@ void put_packing_meta(const Node& root, const Packing& p, const std::string& par
   put_attribute(meta, "deposition_time", p.deposition_time);
   put_attribute(meta, "vibration_time", p.vibration_time);
   put_attribute(meta, "settle_time", p.settle_time);
+  put_attribute(meta, "rest_time", p.rest_time);
+  put_attribute(meta, "rest_speed", p.rest_speed);
+  put_attribute(meta, "rest_releases", std::uint64_t{p.rest_releases});
+  put_attribute(meta, "rest_drift", p.rest_drift);
+  put_attribute(meta, "blocks_placed", std::uint64_t{p.blocks_placed});
+  put_attribute(meta, "blocks_removed", std::uint64_t{p.blocks_removed});
   put_attribute(meta, "reached_target", std::int32_t{p.reached_target ? 1 : 0});
   put_attribute(meta, "steps", std::uint64_t{p.steps});
   put_attribute(meta, "particle_steps", std::uint64_t{p.particle_steps});
@@ -551,6 +557,12 @@ void read_packing_meta(const Node& meta, Packing& p) {
   p.deposition_time = read_number_attribute<double>(meta, "deposition_time");
   p.vibration_time = read_number_attribute<double>(meta, "vibration_time");
   p.settle_time = read_number_attribute<double>(meta, "settle_time");
+  p.rest_time = read_number_attribute<double>(meta, "rest_time");
+  p.rest_speed = read_number_attribute<double>(meta, "rest_speed");
+  p.rest_releases = read_number_attribute<std::uint64_t>(meta, "rest_releases");
+  p.rest_drift = read_number_attribute<double>(meta, "rest_drift");
+  p.blocks_placed = read_number_attribute<std::uint64_t>(meta, "blocks_placed");
+  p.blocks_removed = read_number_attribute<std::uint64_t>(meta, "blocks_removed");
   p.reached_target = read_number_attribute<std::int32_t>(meta, "reached_target") != 0;
   p.steps = read_number_attribute<std::uint64_t>(meta, "steps");
   p.particle_steps = read_number_attribute<std::uint64_t>(meta, "particle_steps");
@@ -623,6 +635,7 @@ void for_each_summary_value(Summary& s, F&& f) {
   f("dilation", "m", s.dilation);
   f("time_step", "s", s.time_step);
   f("critical_time_step", "s", s.critical_time_step);
+  f("release_time", "s", s.release_time);
   f("consolidation_time", "s", s.consolidation_time);
   f("shear_start_time", "s", s.shear_start_time);
   f("steps", "1", s.steps);
@@ -639,9 +652,14 @@ void for_each_summary_value(Summary& s, F&& f) {
   f("breakage_skipped_few_contacts", "1", s.breakage.skipped_few_contacts);
   f("breakage_skipped_generation", "1", s.breakage.skipped_generation);
   f("breakage_splits", "1", s.breakage.splits);
+  f("breakage_sliver_planes", "1", s.breakage.sliver_planes);
   f("breakage_refused_planes", "1", s.breakage.refused_planes);
   f("breakage_refused_time_step", "1", s.breakage.refused_time_step);
   f("breakage_refused_failures", "1", s.breakage.refused_failures);
+  f("time_step_reductions", "1", s.breakage.time_step_reductions);
+  f("smallest_time_step", "s", s.breakage.smallest_time_step);
+  f("mass_scaled_fragments", "1", s.breakage.mass_scaled_fragments);
+  f("fragment_added_mass", "kg", s.breakage.added_mass);
   f("geometry_dimension", "1", s.geometry_dimension);
   f("lids", "1", s.lids);
   f("snapshots", "1", s.snapshots);
@@ -682,6 +700,7 @@ void put_summary(const Node& root, const ShearRunSummary& summary) {
       put_attribute(group, name, std::uint64_t{value});
     units[name] = unit;
   });
+  put_attribute(group, "fragment_time_step", summary.fragment_time_step);
   // Attributes cannot carry attributes; the units travel as one JSON object instead.
   put_attribute(group, "units", units.dump());
 }
@@ -1075,6 +1094,7 @@ StoredRunSummary read_run_summary(const std::string& path) {
       else
         value = static_cast<T>(read_number_attribute<std::uint64_t>(summary, name));
     });
+    stored.summary.fragment_time_step = read_string_attribute(summary, "fragment_time_step");
   }
   {
     const Node series = open_group(root, "series");

@@ -12,8 +12,20 @@ namespace rubble {
 
 // ---- validation ------------------------------------------------------------------------------
 
+namespace {
+// Fill mode deposits enough blocks for a surface at H + 2 h at this porosity: denser than any
+// random packing of these rectangles (φ ≈ 0.2-0.3 measured), so the box always overfills.
+constexpr double kFillPorosity = 0.15;
+// A stored packing is released again until a release moves no block more than this fraction of
+// a block height (a quarter of the 1 % that the tests allow a released packing over 0.2 s).
+constexpr double kReleaseDrift = 0.0025;
+}  // namespace
+
 int PackingParams::block_count() const {
   const double v_block = block.width * block.height * block.thickness;
+  if (fills_to_height())
+    return static_cast<int>(std::ceil((1.0 - kFillPorosity) * box_length * (box_height + 2.0 * block.height) *
+                                      block.thickness / v_block));
   return static_cast<int>(std::lround((1.0 - target_porosity) * box_length * box_height * block.thickness / v_block));
 }
 
@@ -32,21 +44,25 @@ void validate(const PackingParams& p) {
     throw Error(ErrorCode::invalid_input,
                 fmt::format("box.height = {} m is smaller than two block diagonals ({:.4g} m for a {} x {} m block)",
                             p.box_height, 2.0 * diag, p.block.width, p.block.height));
-  require_range("packing.porosity", p.target_porosity, "1", 0.05, 0.8);
+  if (!p.fills_to_height()) require_range("packing.porosity", p.target_porosity, "1 (0 or absent: fill the box to its height)", 0.05, 0.8);
   require_range("packing.porosity_tolerance", p.porosity_tolerance, "1", 1.0e-4, 0.2);
   require_range("packing.deposition_friction", p.deposition_friction, "1", 0.0, 10.0);
   require_range("packing.deposition_damping", p.deposition_damping, "1/s", 0.0, 1000.0);
   require_range("packing.vibration_amplitude", p.vibration_amplitude, "m", 0.0, 0.5 * p.block.height);
   require_range("packing.vibration_frequency", p.vibration_frequency, "Hz", 0.1, 1000.0);
+  require_range("packing.vibration_time", p.vibration_time, "s", 0.0, 1000.0);
   require_range("packing.vibration_burst", p.vibration_burst, "s", 1.0e-3, 100.0);
   require_range("packing.vibration_time_limit", p.vibration_time_limit, "s", 0.0, 1000.0);
   require_range("packing.deposition_time_limit", p.deposition_time_limit, "s", 0.01, 1000.0);
   require_range("packing.settle_time_limit", p.settle_time_limit, "s", 0.01, 1000.0);
   require_range("packing.settle_kinetic_energy", p.settle_kinetic_energy, "J", 1.0e-15, 1.0);
+  require_range("packing.rest_speed", p.rest_speed, "m/s", 1.0e-7, 1.0);
   const int n = p.block_count();
   if (n < 2 || n > 2'000'000)
     throw Error(ErrorCode::invalid_input,
-                fmt::format("the box holds n = round((1 - porosity) L H / (w h)) = {} blocks; allowed 2 to 2000000", n));
+                p.fills_to_height()
+                    ? fmt::format("filling the box to its height takes up to {} blocks; allowed 2 to 2000000", n)
+                    : fmt::format("the box holds n = round((1 - porosity) L H / (w h)) = {} blocks; allowed 2 to 2000000", n));
   validate(p.engine);
 }
 
@@ -62,6 +78,7 @@ void validate(const Fidelity& f) {
   require_range("fidelity.mesh_spacing", f.mesh_spacing, "1 (fraction of w)", 1.0e-3, 1.0);
   require_range("fidelity.sample_interval", f.sample_interval, "m", 1.0e-6, 0.1);
   require_range("fidelity.max_shear_displacement", f.max_shear_displacement, "m", 1.0e-4, 10.0);
+  parse_fragment_time_step(f.fragment_time_step, "fidelity.fragment_time_step");
   if (f.sample_interval > f.max_shear_displacement)
     throw Error(ErrorCode::invalid_input,
                 fmt::format("fidelity.sample_interval = {} m is larger than fidelity.max_shear_displacement = {} m",
@@ -115,11 +132,13 @@ std::string packing_difference(const PackingParams& a, const PackingParams& b) {
   first(d("packing.deposition_damping", a.deposition_damping, b.deposition_damping));
   first(d("packing.vibration_amplitude", a.vibration_amplitude, b.vibration_amplitude));
   first(d("packing.vibration_frequency", a.vibration_frequency, b.vibration_frequency));
+  first(d("packing.vibration_time", a.vibration_time, b.vibration_time));
   first(d("packing.vibration_burst", a.vibration_burst, b.vibration_burst));
   first(d("packing.vibration_time_limit", a.vibration_time_limit, b.vibration_time_limit));
   first(d("packing.deposition_time_limit", a.deposition_time_limit, b.deposition_time_limit));
   first(d("packing.settle_time_limit", a.settle_time_limit, b.settle_time_limit));
   first(d("packing.settle_kinetic_energy", a.settle_kinetic_energy, b.settle_kinetic_energy));
+  first(d("packing.rest_speed", a.rest_speed, b.rest_speed));
   // Every engine parameter that shapes the packing (threads and parallel_min_items do not).
   const EngineParams& x = a.engine;
   const EngineParams& y = b.engine;
@@ -181,17 +200,20 @@ ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, dou
 
 // ---- porosity --------------------------------------------------------------------------------
 
-PorosityMeasurement measure_porosity(const PrismWorld& world, double box_length, double thickness,
-                                     double bin_width) {
+namespace {
+// φ of the shapes for which `counts(i)` holds; every prism `thickness(i)` thick.
+template <class Shapes, class Thickness, class Counts>
+PorosityMeasurement porosity_of(const Shapes& shapes, Thickness thickness, Counts counts, double box_length,
+                                double bin_width) {
   require_positive("porosity bin width", bin_width, "m");
   const int bins = std::max(1, static_cast<int>(std::lround(box_length / bin_width)));
   const double dx = box_length / bins;
   std::vector<double> highest(static_cast<std::size_t>(bins), 0.0);
   PorosityMeasurement m;
-  const auto& shapes = world.world_shapes();
   for (std::size_t i = 0; i < shapes.size(); ++i) {
+    if (!counts(i)) continue;
     const ConvexPolygon& s = shapes[i];
-    m.solid_volume += area(s) * world.thicknesses()[i];
+    m.solid_volume += area(s) * thickness(i);
     const Aabb2 bb = bounding_box(s);
     const int b0 = std::clamp(static_cast<int>(std::floor(bb.lo.x() / dx)), 0, bins - 1);
     const int b1 = std::clamp(static_cast<int>(std::floor(bb.hi.x() / dx)), 0, bins - 1);
@@ -206,7 +228,27 @@ PorosityMeasurement measure_porosity(const PrismWorld& world, double box_length,
   double sum = 0.0;
   for (double h : highest) sum += h;
   m.surface_height = sum / bins;
-  m.porosity = m.surface_height > 0.0 ? 1.0 - m.solid_volume / (box_length * m.surface_height * thickness) : 1.0;
+  return m;
+}
+double porosity_value(const PorosityMeasurement& m, double box_length, double thickness) {
+  return m.surface_height > 0.0 ? 1.0 - m.solid_volume / (box_length * m.surface_height * thickness) : 1.0;
+}
+}  // namespace
+
+PorosityMeasurement measure_porosity(const PrismWorld& world, double box_length, double thickness,
+                                     double bin_width) {
+  PorosityMeasurement m = porosity_of(
+      world.world_shapes(), [&](std::size_t i) { return world.thicknesses()[i]; }, [](std::size_t) { return true; },
+      box_length, bin_width);
+  m.porosity = porosity_value(m, box_length, thickness);
+  return m;
+}
+
+PorosityMeasurement measure_porosity(const std::vector<ConvexPolygon>& shapes, double box_length,
+                                     double thickness, double bin_width) {
+  PorosityMeasurement m = porosity_of(
+      shapes, [&](std::size_t) { return thickness; }, [](std::size_t) { return true; }, box_length, bin_width);
+  m.porosity = porosity_value(m, box_length, thickness);
   return m;
 }
 
@@ -274,6 +316,91 @@ double settle_phase(PrismWorld& world, const std::string& phase, double min_time
 
 }  // namespace
 
+namespace {
+
+// The largest speed of any particle point, |v| + |ω| r (r the farthest vertex from the
+// centroid), m/s.
+double largest_point_speed(const PrismWorld& world) {
+  double top = 0.0;
+  for (std::size_t i = 0; i < world.particle_count(); ++i) {
+    double r2 = 0.0;
+    for (const Vec2& v : world.body_shapes()[i]) r2 = std::max(r2, v.squaredNorm());
+    top = std::max(top, world.velocities()[i].norm() + std::abs(world.angular_velocities()[i]) * std::sqrt(r2));
+  }
+  return top;
+}
+
+struct Rest {
+  double time = 0.0;   // s simulated
+  double speed = 0.0;  // largest point speed at the end, m/s
+  bool reached = false;
+};
+
+// Steps `world` in chunks of 0.01 s until no particle point moves faster than `rest_speed`
+// (after at least `min_time`) or `time_limit` passes. Time-based, so a time step lowered by the
+// adaptive fragment rule on the way changes nothing.
+Rest come_to_rest(PrismWorld& world, const std::string& phase, double min_time, double time_limit,
+                  double rest_speed, const ProgressCallback& progress, double porosity) {
+  const double t0 = world.time();
+  Rest r;
+  while (world.time() - t0 < time_limit - 0.5 * world.time_step()) {
+    const double left = std::min(0.01, time_limit - (world.time() - t0));
+    world.run(std::max<std::uint64_t>(1, steps_for(left, world.time_step())));
+    require_continue(progress, Progress{.phase = phase, .time = world.time(), .porosity = porosity,
+                                        .steps = world.step_count(), .particles = world.particle_count(),
+                                        .breakage_events = world.breakage_events().size()});
+    r.speed = largest_point_speed(world);
+    if (world.time() - t0 >= min_time - 0.5 * world.time_step() && r.speed < rest_speed) {
+      r.reached = true;
+      break;
+    }
+  }
+  r.time = world.time() - t0;
+  return r;
+}
+
+// Fill mode: removes the particles whose centroid lies above the cut level that puts the
+// surface h_s of the rest closest to `height`. Removing from the top takes no support from the
+// particles that stay. Returns the number removed.
+std::size_t strike_off(std::vector<PackedParticle>& particles, double height, double box_length, double thickness,
+                       double bin) {
+  std::vector<ConvexPolygon> shapes;
+  std::vector<double> heights;
+  for (const PackedParticle& p : particles) {
+    shapes.emplace_back(p.vertices.begin(), p.vertices.end());
+    heights.push_back(centroid(shapes.back()).y());
+  }
+  std::vector<double> levels = heights;
+  std::sort(levels.begin(), levels.end());
+  auto surface_at = [&](double cut) {
+    return porosity_of(
+               shapes, [&](std::size_t) { return thickness; }, [&](std::size_t i) { return heights[i] <= cut; },
+               box_length, bin)
+        .surface_height;
+  };
+  // h_s grows with the cut level: the first level whose surface reaches `height`, or the one
+  // below it, whichever is closer.
+  std::size_t lo = 0, hi = levels.size() - 1;
+  if (surface_at(levels[hi]) > height) {
+    while (lo < hi) {
+      const std::size_t mid = (lo + hi) / 2;
+      if (surface_at(levels[mid]) >= height) hi = mid; else lo = mid + 1;
+    }
+    if (lo > 0 && std::abs(surface_at(levels[lo - 1]) - height) <= std::abs(surface_at(levels[lo]) - height)) --lo;
+  } else {
+    lo = hi;
+  }
+  const double cut = levels[lo];
+  std::vector<PackedParticle> kept;
+  for (std::size_t i = 0; i < particles.size(); ++i)
+    if (heights[i] <= cut) kept.push_back(std::move(particles[i]));
+  const std::size_t removed = particles.size() - kept.size();
+  particles = std::move(kept);
+  return removed;
+}
+
+}  // namespace
+
 Packing make_packing(const PackingParams& params, const ProgressCallback& progress) {
   validate(params);
   Packing result;
@@ -281,11 +408,12 @@ Packing make_packing(const PackingParams& params, const ProgressCallback& progre
   const int n = params.block_count();
   const PackingRegion region = packing_region(params);
   const double L = params.box_length;
+  const double H = params.box_height;
   const double t = params.block.thickness;
   const double bin = std::max(params.block.width, params.block.height);
   std::uint64_t steps = 0, particle_steps = 0;
 
-  // 1. Random placement and deposition, under the raised deposition friction.
+  // 1. Random placement and deposition at the deposition friction, under the drag.
   std::vector<PackedParticle> particles;
   {
     EngineParams e = params.engine;
@@ -293,12 +421,13 @@ Packing make_packing(const PackingParams& params, const ProgressCallback& progre
     e.friction_wall = params.deposition_friction;
     e.global_damping = params.deposition_damping;
     PrismWorld world(e);
-    add_shear_box(world, L, params.box_height, region.wall_top, 0.0);
+    add_shear_box(world, L, H, region.wall_top, 0.0);
     Rng rng(params.seed);
     const int placed = place_random_blocks(world, rng, n, params.block, 0.0, L, 0.0, region.fill_height);
     if (placed < n)
       throw Error(ErrorCode::invalid_input,
                   fmt::format("only {} of {} blocks could be placed without overlap in the {} m long box", placed, n, L));
+    result.blocks_placed = static_cast<std::uint64_t>(placed);
     // Fall time of the highest block, then until the bed is still.
     const double fall = std::sqrt(2.0 * region.fill_height / std::max(1e-9, -e.gravity.y()));
     result.deposition_time = settle_phase(world, "deposition", fall, params.deposition_time_limit,
@@ -309,50 +438,125 @@ Packing make_packing(const PackingParams& params, const ProgressCallback& progre
     particle_steps += world.counters().particle_steps;
   }
 
-  // 2. Vibration at the packing material's own friction, in bursts of whole cycles, each followed
-  //    by settling and a porosity measurement, until the target is reached or the time is up.
-  EngineParams prep = params.engine;
-  prep.friction_particle = params.deposition_friction;
-  prep.friction_wall = params.deposition_friction;
-  PrismWorld world(prep);
-  const ShearBoxWalls walls = add_shear_box(world, L, params.box_height, region.wall_top, 0.0);
-  add_particles(world, particles, t);
-  const std::uint32_t moving[] = {walls.floor, walls.lower_left, walls.lower_right, walls.lower_flange,
-                                  walls.upper_left, walls.upper_right, walls.upper_flange};
-  const double dt = params.engine.time_step;
-  double porosity = result.porosity_after_deposition;
-  // Aim inside the tolerance band, not at its edge: the last settling moves φ a little.
-  const double goal = params.target_porosity + 0.5 * params.porosity_tolerance;
-  const int cycles_per_burst = std::max(1, static_cast<int>(std::lround(params.vibration_burst * params.vibration_frequency)));
-  const std::uint64_t burst_steps =
-      std::max<std::uint64_t>(1, static_cast<std::uint64_t>(std::llround(cycles_per_burst / (params.vibration_frequency * dt))));
-  while (porosity > goal && result.vibration_time < params.vibration_time_limit) {
-    for (std::uint32_t b : moving)
-      world.set_boundary_oscillation(b, Vec2(params.vibration_amplitude, 0.0), params.vibration_frequency);
-    const std::uint64_t chunk = std::max<std::uint64_t>(1, steps_for(0.01, dt));
-    for (std::uint64_t done = 0; done < burst_steps;) {
-      const std::uint64_t k = std::min(chunk, burst_steps - done);
-      world.run(k);
-      done += k;
-      require_continue(progress, Progress{.phase = "vibration", .time = world.time(), .porosity = porosity,
-                                          .steps = world.step_count(), .particles = world.particle_count()});
+  // 2. Vibration at the deposition friction, in bursts of whole cycles, each followed by
+  //    settling: for vibration_time (fill mode), or until the target porosity is reached.
+  {
+    EngineParams prep = params.engine;
+    prep.friction_particle = params.deposition_friction;
+    prep.friction_wall = params.deposition_friction;
+    PrismWorld world(prep);
+    const ShearBoxWalls walls = add_shear_box(world, L, H, region.wall_top, 0.0);
+    add_particles(world, particles, t);
+    const std::uint32_t moving[] = {walls.floor, walls.lower_left, walls.lower_right, walls.lower_flange,
+                                    walls.upper_left, walls.upper_right, walls.upper_flange};
+    const double dt = params.engine.time_step;
+    double porosity = result.porosity_after_deposition;
+    // Aim inside the tolerance band, not at its edge: the last settling moves φ a little.
+    const double goal = params.target_porosity + 0.5 * params.porosity_tolerance;
+    const double burst = params.fills_to_height() ? std::min(params.vibration_burst, params.vibration_time)
+                                                   : params.vibration_burst;
+    const int cycles_per_burst = std::max(1, static_cast<int>(std::lround(burst * params.vibration_frequency)));
+    const std::uint64_t burst_steps =
+        std::max<std::uint64_t>(1, static_cast<std::uint64_t>(std::llround(cycles_per_burst / (params.vibration_frequency * dt))));
+    auto more = [&]() {
+      if (params.fills_to_height()) return result.vibration_time < params.vibration_time - 0.5 * dt;
+      return porosity > goal && result.vibration_time < params.vibration_time_limit;
+    };
+    while (more()) {
+      for (std::uint32_t b : moving)
+        world.set_boundary_oscillation(b, Vec2(params.vibration_amplitude, 0.0), params.vibration_frequency);
+      const std::uint64_t chunk = std::max<std::uint64_t>(1, steps_for(0.01, dt));
+      for (std::uint64_t done = 0; done < burst_steps;) {
+        const std::uint64_t k = std::min(chunk, burst_steps - done);
+        world.run(k);
+        done += k;
+        require_continue(progress, Progress{.phase = "vibration", .time = world.time(), .porosity = porosity,
+                                            .steps = world.step_count(), .particles = world.particle_count()});
+      }
+      result.vibration_time += static_cast<double>(burst_steps) * dt;
+      for (std::uint32_t b : moving) world.set_boundary_oscillation(b, Vec2(0.0, 0.0), 0.0);
+      result.settle_time += settle_phase(world, "settling", 0.02, params.settle_time_limit,
+                                         params.settle_kinetic_energy, progress, porosity);
+      porosity = measure_porosity(world, L, t, bin).porosity;
     }
-    result.vibration_time += static_cast<double>(burst_steps) * dt;
-    for (std::uint32_t b : moving) world.set_boundary_oscillation(b, Vec2(0.0, 0.0), 0.0);
     result.settle_time += settle_phase(world, "settling", 0.02, params.settle_time_limit,
                                        params.settle_kinetic_energy, progress, porosity);
-    porosity = measure_porosity(world, L, t, bin).porosity;
+    particles = extract_particles(world);
+    steps += world.counters().steps;
+    particle_steps += world.counters().particle_steps;
   }
-  // 3. Final settling (also when no vibration was needed).
-  result.settle_time += settle_phase(world, "settling", 0.02, params.settle_time_limit,
-                                     params.settle_kinetic_energy, progress, porosity);
-  const PorosityMeasurement m = measure_porosity(world, L, t, bin);
+
+  // 3. Fill mode: the excess is struck off the top, so that the surface lies at H.
+  if (params.fills_to_height()) result.blocks_removed = strike_off(particles, H, L, t, bin);
+
+  // 4. At rest at the material's own friction, without drag: what the shear test starts from.
+  //    A stored packing keeps poses and velocities, not the contacts' tangential springs, so
+  //    whoever loads it starts with every friction force at zero: blocks held on a slope by
+  //    friction alone slip (millimetres, measured) until their springs build up again. So the
+  //    bed is released again from its stored form until a release moves nothing: no block
+  //    more than kReleaseDrift of a block height.
+  constexpr int kMaxReleases = 8;
+  const double drift_limit = kReleaseDrift * params.block.height;
+  Rest rest;
+  std::uint64_t rest_steps = 0, rest_particle_steps = 0;
+  double drift = 0.0;
+  for (int release = 0; release < kMaxReleases; ++release) {
+    PrismWorld world(params.engine);
+    add_shear_box(world, L, H, region.wall_top, 0.0);
+    add_particles(world, particles, t);
+    const std::vector<Vec2> start = world.positions();
+    const Rest r = come_to_rest(world, "settling", 0.05, params.settle_time_limit, params.rest_speed, progress,
+                                measure_porosity(world, L, t, bin).porosity);
+    rest.time += r.time;
+    rest.speed = r.speed;
+    rest.reached = r.reached;
+    drift = 0.0;
+    for (std::size_t i = 0; i < start.size(); ++i) drift = std::max(drift, (world.positions()[i] - start[i]).norm());
+    particles = extract_particles(world);
+    rest_steps += world.counters().steps;
+    rest_particle_steps += world.counters().particle_steps;
+    ++result.rest_releases;
+    if (r.reached && drift < drift_limit) break;
+  }
+  result.rest_time = rest.time;
+  result.rest_speed = rest.speed;
+  result.rest_drift = drift;
+  std::vector<ConvexPolygon> shapes;
+  for (const PackedParticle& p : particles) shapes.emplace_back(p.vertices.begin(), p.vertices.end());
+  const PorosityMeasurement m = measure_porosity(shapes, L, t, bin);
   result.porosity = m.porosity;
   result.surface_height = m.surface_height;
-  result.reached_target = std::abs(m.porosity - params.target_porosity) <= params.porosity_tolerance;
-  result.particles = extract_particles(world);
-  result.steps = steps + world.counters().steps;
-  result.particle_steps = particle_steps + world.counters().particle_steps;
+  result.particles = std::move(particles);
+  result.steps = steps + rest_steps;
+  result.particle_steps = particle_steps + rest_particle_steps;
+  if (rest.reached && drift >= drift_limit)
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("the packing (seed {}) still moves when released from its stored form after {} releases "
+                            "(a block moved {:.3g} m, more than {} of a block height)",
+                            params.seed, kMaxReleases, drift, kReleaseDrift));
+  if (!rest.reached)
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("the packing (seed {}) did not come to rest at the material's friction mu_c = {} within "
+                            "packing.settle_time_limit = {} s: a particle still moves at {:.3g} m/s, above "
+                            "packing.rest_speed = {} m/s",
+                            params.seed, params.engine.friction_particle, params.settle_time_limit, rest.speed,
+                            params.rest_speed));
+  if (params.fills_to_height()) {
+    if (std::abs(m.surface_height - H) > params.block.height)
+      throw Error(ErrorCode::invalid_input,
+                  fmt::format("the packing (seed {}) came to rest with its surface at h_s = {:.4f} m, more than one "
+                              "block height ({} m) from box.height = {} m",
+                              params.seed, m.surface_height, params.block.height, H));
+  } else if (std::abs(m.porosity - params.target_porosity) > params.porosity_tolerance) {
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("packing.porosity = {} could not be reached: at rest at the material's friction mu_c = {} "
+                            "the bed of {} blocks has porosity {:.4f} (packing.porosity_tolerance = {}); a looser "
+                            "target needs preparation that does not collapse when the aids are removed. Leave "
+                            "packing.porosity out to fill the box to its height instead",
+                            params.target_porosity, params.engine.friction_particle, n, m.porosity,
+                            params.porosity_tolerance));
+  }
+  result.reached_target = true;
   return result;
 }
 
@@ -459,7 +663,23 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
   const ShearBoxWalls walls = add_shear_box(world, L, H, region.wall_top, fid.max_shear_displacement);
   add_particles(world, packing.particles, t);
   world.set_breakage(breakage);
+  world.set_fragment_time_step(parse_fragment_time_step(fid.fragment_time_step, "fidelity.fragment_time_step"));
+  result.summary.fragment_time_step = fid.fragment_time_step;
   result.summary.initial_particles = world.particle_count();
+
+  // Release: the packing comes to rest at the run's own material (breakage active) before the
+  // lid is placed. A packing made with the same material is at rest already and this takes
+  // 0.02 s; another material (the E = 10 GPa case) rebalances its overlaps here.
+  {
+    const Rest rest = come_to_rest(world, "release", 0.02, params.packing.settle_time_limit,
+                                   params.packing.rest_speed, progress, packing.porosity);
+    result.summary.release_time = rest.time;
+    if (!rest.reached)
+      throw Error(ErrorCode::numerical_blowup,
+                  fmt::format("the packing did not come to rest at the run's material within packing.settle_time_limit "
+                              "= {} s: a particle still moves at {:.3g} m/s, above packing.rest_speed = {} m/s",
+                              params.packing.settle_time_limit, rest.speed, params.packing.rest_speed));
+  }
 
   // The lid, resting on the highest particle point, when there is a confining pressure: with
   // P = 0 there is nothing for it to do (the engine models only what the scene requires).
@@ -482,21 +702,20 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
   // Consolidation: the load grows linearly from the lid's own weight to P L t over the ramp
   // time (applied at once, N would drop the lid onto the rubble like a hammer: a 1 kg lid under
   // 138 N starts at 14 g), then holds until the lid (or, without one, the bed) is at rest.
+  // Time-based throughout: the adaptive fragment rule may lower Δt on the way.
   {
-    const double dt = e.time_step;
-    const std::uint64_t chunk = std::max<std::uint64_t>(1, steps_for(0.005, dt));
-    const std::uint64_t max_steps =
-        steps_for(params.consolidation_ramp_time, dt) + steps_for(params.consolidation_time_limit, dt);
-    const std::uint64_t ramp_steps = steps_for(params.consolidation_ramp_time, dt);
-    const std::uint64_t min_steps = ramp_steps + steps_for(params.consolidation_min_time, dt);
+    const double t0 = world.time();
+    const double ramp = params.consolidation_ramp_time;
+    const double end = ramp + params.consolidation_time_limit;
+    const double min_end = ramp + params.consolidation_min_time;
     const double n = static_cast<double>(world.particle_count());
-    std::uint64_t done = 0;
-    while (done < max_steps) {
-      const std::uint64_t k = std::min(chunk, max_steps - done);
-      for (std::uint64_t j = 0; j < k; ++j, ++done) {
-        if (lid >= 0 && done <= ramp_steps) {
-          const double f = ramp_steps == 0 ? 1.0 : static_cast<double>(done + 1) / static_cast<double>(ramp_steps + 1);
-          world.set_lid_load(static_cast<std::uint32_t>(lid), start_load + (full_load - start_load) * std::min(1.0, f));
+    while (world.time() - t0 < end - 0.5 * world.time_step()) {
+      const double chunk_end = std::min(world.time() - t0 + 0.005, end);
+      while (world.time() - t0 < chunk_end - 0.5 * world.time_step()) {
+        if (lid >= 0 && world.time() - t0 < ramp + world.time_step()) {
+          // N at the end of this step.
+          const double f = ramp <= 0.0 ? 1.0 : std::min(1.0, (world.time() - t0 + world.time_step()) / ramp);
+          world.set_lid_load(static_cast<std::uint32_t>(lid), start_load + (full_load - start_load) * f);
         }
         world.step();
       }
@@ -504,17 +723,18 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
       require_continue(progress, Progress{.phase = "consolidation", .time = world.time(),
                                           .max_shear_displacement = fid.max_shear_displacement,
                                           .porosity = packing.porosity, .steps = world.step_count(),
-                                          .particles = world.particle_count()});
-      if (done < min_steps) continue;
+                                          .particles = world.particle_count(),
+                                          .breakage_events = world.breakage_events().size()});
+      if (world.time() - t0 < min_end - 0.5 * world.time_step()) continue;
       const bool lid_still = lid < 0 || world.boundary(static_cast<std::uint32_t>(lid)).current_velocity.norm() < params.lid_rest_velocity;
       if (lid_still && world.kinetic_energy() / n < params.packing.settle_kinetic_energy) break;
     }
-    result.summary.consolidation_time = static_cast<double>(done) * dt;
+    result.summary.consolidation_time = world.time() - t0;
   }
   result.summary.lid_height_consolidated = lid_height();
   result.summary.porosity_consolidated =
       measure_porosity(world, L, t, std::max(params.packing.block.width, params.packing.block.height)).porosity;
-  result.summary.time_step = e.time_step;
+  result.summary.time_step = e.time_step;  // the nominal Δt; breakage.smallest_time_step the smallest used
   result.summary.critical_time_step = world.critical_time_step();
   result.summary.shear_start_time = world.time();
   result.summary.breakage_events_before_shearing = world.breakage_events().size();
@@ -523,14 +743,13 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
   const std::uint32_t upper[] = {walls.upper_left, walls.upper_right, walls.upper_flange};
   for (std::uint32_t b : upper) world.set_boundary_velocity(b, Vec2(fid.shear_rate, 0.0));
   const double x0 = world.boundary(walls.upper_left).position.x();
-  const double dt = e.time_step;
-  // Sample k ends at step round((k + 1) Δδ / (δ̇ Δt)): δ stays on the sampling grid to within
-  // half a step however Δδ / (δ̇ Δt) rounds.
-  const double steps_per_metre = 1.0 / (fid.shear_rate * dt);
+  // Sample k ends with the step that brings the shearing time closest to (k + 1) Δδ / δ̇ (at
+  // least one step per sample): δ stays on the sampling grid to within half a step, also when
+  // the adaptive fragment rule changes Δt. Samples are time-weighted interval means.
+  const double shear_t0 = world.time();
   const auto samples = static_cast<std::size_t>(std::ceil(fid.max_shear_displacement / fid.sample_interval - 1e-9));
-  auto sample_end_step = [&](std::size_t k) {
-    const double target = std::min(fid.max_shear_displacement, static_cast<double>(k + 1) * fid.sample_interval);
-    return static_cast<std::uint64_t>(std::llround(target * steps_per_metre));
+  auto sample_end_time = [&](std::size_t k) {
+    return std::min(fid.max_shear_displacement, static_cast<double>(k + 1) * fid.sample_interval) / fid.shear_rate;
   };
   const double load_constant = P * L * t;
   double next_snapshot = 0.0;
@@ -543,30 +762,31 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
     result.snapshots.push_back(take_snapshot(world, 0.0, result.summary));
     next_snapshot = params.snapshot_interval;
   }
-  std::uint64_t shear_steps = 0;
   for (std::size_t k = 0; k < samples; ++k) {
     double sum_s = 0.0, sum_n = 0.0, sum_h = 0.0, sum_r = 0.0, sum_f = 0.0, sum_ke = 0.0, max_ov = 0.0;
-    const std::uint64_t end = std::max(shear_steps + 1, sample_end_step(k));
-    const std::uint64_t steps_in_sample = end - shear_steps;
-    for (; shear_steps < end; ++shear_steps) {
+    double span = 0.0;  // s of this sample
+    const double end = sample_end_time(k);
+    do {
       const double delta = delta_now();
       const double load = normal_load(delta);
       if (lid >= 0) world.set_lid_load(static_cast<std::uint32_t>(lid), load);
       world.set_shear_displacement(delta);
+      const double dt = world.time_step();
       world.step();
       double fx = 0.0;
       for (std::uint32_t b : upper) fx += world.boundary(b).contact_force.x();
       if (lid >= 0) fx += world.boundary(static_cast<std::uint32_t>(lid)).contact_force.x();
-      sum_s += -fx;
-      sum_n += lid >= 0 ? load : 0.0;
-      sum_h += lid_height();
-      sum_r += lid >= 0 ? world.boundary(static_cast<std::uint32_t>(lid)).orientation : 0.0;
-      sum_f += -world.boundary(walls.floor).contact_force.y();
-      sum_ke += world.kinetic_energy();
+      span += dt;
+      sum_s += -fx * dt;
+      sum_n += (lid >= 0 ? load : 0.0) * dt;
+      sum_h += lid_height() * dt;
+      sum_r += (lid >= 0 ? world.boundary(static_cast<std::uint32_t>(lid)).orientation : 0.0) * dt;
+      sum_f += -world.boundary(walls.floor).contact_force.y() * dt;
+      sum_ke += world.kinetic_energy() * dt;
       max_ov = std::max(max_ov, world.max_overlap_depth());
-    }
+    } while (world.time() - shear_t0 < end - 0.5 * world.time_step());
     check_overlap(world, max_ov, params, "shearing", delta_now());
-    const double m = static_cast<double>(steps_in_sample);
+    const double m = span;
     const double delta = delta_now();
     s.shear_displacement.push_back(delta);
     s.time.push_back(world.time());

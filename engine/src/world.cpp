@@ -42,6 +42,25 @@ void parallel_for(int n, int threads, int min_parallel, F&& f) {
 
 }  // namespace
 
+const char* fragment_time_step_name(FragmentTimeStep f) noexcept {
+  switch (f) {
+    case FragmentTimeStep::adaptive: return "adaptive";
+    case FragmentTimeStep::mass_scaling: return "mass_scaling";
+    case FragmentTimeStep::refuse: return "refuse";
+  }
+  return "?";
+}
+
+FragmentTimeStep parse_fragment_time_step(const std::string& name, const std::string& field) {
+  for (FragmentTimeStep f : {FragmentTimeStep::adaptive, FragmentTimeStep::mass_scaling, FragmentTimeStep::refuse})
+    if (name == fragment_time_step_name(f)) return f;
+  throw Error(ErrorCode::invalid_input,
+              fmt::format("{} = '{}' is not a fragment time-step rule; allowed: adaptive (the step "
+                          "adapts to the smallest fragment), mass_scaling (a fragment's inertia is "
+                          "raised to fit the step), refuse (the split is refused)",
+                          field, name));
+}
+
 template <class Mode>
 World<Mode>::World(const EngineParams& params) : params_(params) {
   validate(params_);
@@ -79,6 +98,7 @@ void World<Mode>::grow_particle_arrays(double thickness) {
   torque_.push_back({});
   mass_.emplace_back();
   inv_mass_.emplace_back();
+  gravity_scale_.push_back(1.0);
   inertia_.emplace_back();
   inv_inertia_.emplace_back();
   thickness_.push_back(thickness);
@@ -254,26 +274,60 @@ void World<Mode>::set_breakage(const BreakageParams& breakage) {
 // ---------------------------------------------------------------------------------------------
 // Time step
 
-template <class Mode>
-double World<Mode>::critical_time_step_of(const Shape& shape, double thickness) const {
-  const double zeta = params_.damping_ratio;
+namespace {
+// The critical step of a prism of this shape, thickness and (inertial) mass.
+double critical_step(const EngineParams& e, const ConvexPolygon& shape, double thickness, double mass) {
+  const double zeta = e.damping_ratio;
   const double damping_factor = std::sqrt(1.0 + zeta * zeta) - zeta;
   const double a = area(shape);
   const double face = longest_edge(shape) * thickness;
-  const double k = contact_stiffness(params_.youngs_modulus, face, std::sqrt(a / M_PI));
-  const double m = params_.density * thickness * a;
+  const double k = contact_stiffness(e.youngs_modulus, face, std::sqrt(a / M_PI));
   // A block pressed on two opposite faces (a bed under a lid, a column of blocks) oscillates at
   // omega^2 = 2 k / m, not k / m: the one-contact step let settled beds ring with period two at
   // 0.6-0.7 of it (the extremes tests), so the estimate is of the two-face mode.
-  return 2.0 * std::sqrt(m / (2.0 * k)) * damping_factor;
+  return 2.0 * std::sqrt(mass / (2.0 * k)) * damping_factor;
+}
+}  // namespace
+
+template <class Mode>
+double World<Mode>::critical_time_step_of(const Shape& shape, double thickness) const {
+  return critical_step(params_, shape, thickness, params_.density * thickness * area(shape));
+}
+
+template <class Mode>
+double World<Mode>::critical_time_step_of_particle(std::uint32_t i) const {
+  return critical_step(params_, body_shape_[i], thickness_[i], mass_[i]);
 }
 
 template <class Mode>
 double World<Mode>::critical_time_step() const {
   double dt = std::numeric_limits<double>::infinity();
   for (std::size_t i = 0; i < position_.size(); ++i)
-    dt = std::min(dt, critical_time_step_of(body_shape_[i], thickness_[i]));
+    dt = std::min(dt, critical_time_step_of_particle(static_cast<std::uint32_t>(i)));
   return dt;
+}
+
+template <class Mode>
+void World<Mode>::fit_fragment_to_time_step(std::uint32_t i) {
+  const double allowed = params_.time_step_safety * critical_time_step_of_particle(i);
+  const double dt = params_.time_step;
+  if (dt <= allowed) return;
+  if (fragment_time_step_ == FragmentTimeStep::adaptive) {
+    params_.time_step = allowed;
+    ++breakage_counters_.time_step_reductions;
+  } else if (fragment_time_step_ == FragmentTimeStep::mass_scaling) {
+    // dt_crit grows as sqrt(m): the factor (dt / allowed)^2 makes the fragment's step exactly
+    // dt / safety; a hair more so that rounding cannot leave it just below.
+    const double factor = (dt / allowed) * (dt / allowed) * (1.0 + 1e-12);
+    const double added = mass_[i] * (factor - 1.0);
+    breakage_counters_.added_mass += added;
+    ++breakage_counters_.mass_scaled_fragments;
+    mass_[i] += added;
+    inv_mass_[i] = 1.0 / mass_[i];
+    inertia_[i] *= factor;
+    inv_inertia_[i] = 1.0 / inertia_[i];
+    gravity_scale_[i] /= factor;
+  }
 }
 
 template <class Mode>
@@ -302,6 +356,8 @@ void World<Mode>::initialize() {
 template <class Mode>
 void World<Mode>::step() {
   if (!initialized_) initialize();
+  // Δt of this step; a split in this step's breakage pass may lower params_.time_step for the
+  // next one (adaptive rule): the second half-kick still closes this step with its own Δt.
   const double dt = params_.time_step;
   kick(0.5 * dt);
   drift(dt);
@@ -314,6 +370,8 @@ void World<Mode>::step() {
   if (breakage_.enabled() && (counters_.steps + 1) % static_cast<std::uint64_t>(breakage_.check_interval) == 0)
     breakage_pass();
   kick(0.5 * dt);
+  if (breakage_counters_.smallest_time_step == 0.0 || dt < breakage_counters_.smallest_time_step)
+    breakage_counters_.smallest_time_step = dt;
   ++counters_.steps;
   counters_.particle_steps += position_.size();
 }
@@ -338,7 +396,7 @@ void World<Mode>::kick(double h) {
   const int n = static_cast<int>(position_.size());
   const Vec g = params_.gravity;
   parallel_for(n, params_.threads, params_.parallel_min_items, [&](int i) {
-    velocity_[i] += h * (force_[i] * inv_mass_[i] + g);
+    velocity_[i] += h * (force_[i] * inv_mass_[i] + g * gravity_scale_[i]);
     angular_velocity_[i] += h * torque_[i] * inv_inertia_[i];
   });
   for (Boundary<Mode>& b : boundaries_) {
@@ -668,6 +726,7 @@ void World<Mode>::breakage_pass() {
   }
 
   const double min_dt = params_.time_step / params_.time_step_safety;
+  const bool refuse_small = fragment_time_step_ == FragmentTimeStep::refuse;
   struct Failure {
     std::uint32_t particle;
     FailureSearch search;
@@ -676,7 +735,7 @@ void World<Mode>::breakage_pass() {
   };
   std::vector<Failure> failures;
   std::mutex failures_mutex;
-  std::atomic<std::uint64_t> checks{0}, candidates{0}, few{0}, gen{0}, refused{0}, refused_dt{0};
+  std::atomic<std::uint64_t> checks{0}, candidates{0}, few{0}, gen{0}, refused{0}, refused_dt{0}, slivers{0};
   constexpr auto relaxed = std::memory_order_relaxed;
   // The search is the expensive part of breakage: parallel from fewer particles than the rest.
   parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
@@ -722,12 +781,14 @@ void World<Mode>::breakage_pass() {
       }
       return true;
     };
-    FailureSearch r = find_failure_plane(world_shape_[i], t, loads, breakage_, admissible);
+    FailureSearch r = refuse_small ? find_failure_plane(world_shape_[i], t, loads, breakage_, admissible)
+                                   : find_failure_plane(world_shape_[i], t, loads, breakage_);
     checks.fetch_add(1, relaxed);
     candidates.fetch_add(static_cast<std::uint64_t>(r.evaluated), relaxed);
     refused.fetch_add(static_cast<std::uint64_t>(r.rejected), relaxed);
     refused_dt.fetch_add(dt_refusals, relaxed);
-    if (r.max_failure >= 0.0) {
+    slivers.fetch_add(static_cast<std::uint64_t>(r.slivers), relaxed);
+    if (r.best || r.admissible_failing > 0) {
       Failure f{i, std::move(r), -1, -1};
       if (f.search.best) {
         const ContactPair<Mode>& cp = pairs_[static_cast<std::size_t>(f.search.best->contact)];
@@ -749,6 +810,7 @@ void World<Mode>::breakage_pass() {
   breakage_counters_.skipped_generation += gen.load();
   breakage_counters_.refused_planes += refused.load();
   breakage_counters_.refused_time_step += refused_dt.load();
+  breakage_counters_.sliver_planes += slivers.load();
 
   bool any = false;
   for (const Failure& f : failures) {
@@ -812,6 +874,10 @@ bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& a
   grow_particle_arrays(thickness_[i]);
   set_particle_shape(i, keep, Mode::point_velocity(vp, wp, c_keep - xp), wp, m_keep, generation);
   set_particle_shape(j, append, Mode::point_velocity(vp, wp, c_append - xp), wp, m_append, generation);
+  // A mass-scaled parent's fragments keep its ratio of weight to inertia.
+  gravity_scale_[j] = gravity_scale_[i];
+  fit_fragment_to_time_step(i);
+  fit_fragment_to_time_step(j);
 
   // Contacts: those whose point lies on the appended fragment's side of the cut move to it.
   const Vec dir = b - a;
@@ -857,7 +923,8 @@ double World<Mode>::kinetic_energy() const {
 template <class Mode>
 double World<Mode>::potential_energy() const {
   double e = 0.0;
-  for (std::size_t i = 0; i < position_.size(); ++i) e -= mass_[i] * params_.gravity.dot(position_[i]);
+  for (std::size_t i = 0; i < position_.size(); ++i)
+    e -= mass_[i] * gravity_scale_[i] * params_.gravity.dot(position_[i]);
   return e;
 }
 
@@ -894,7 +961,7 @@ std::uint64_t World<Mode>::state_hash() const {
 template <class Mode>
 std::size_t World<Mode>::memory_bytes() const {
   return bytes_of(position_) + bytes_of(orientation_) + bytes_of(velocity_) + bytes_of(angular_velocity_) +
-         bytes_of(force_) + bytes_of(torque_) + bytes_of(mass_) + bytes_of(inv_mass_) + bytes_of(inertia_) +
+         bytes_of(force_) + bytes_of(torque_) + bytes_of(mass_) + bytes_of(inv_mass_) + bytes_of(gravity_scale_) + bytes_of(inertia_) +
          bytes_of(inv_inertia_) + bytes_of(thickness_) + bytes_of(length_scale_) + bytes_of(radius_) + bytes_of(longest_edge_) +
          bytes_of(body_shape_) + bytes_of(world_shape_) + bytes_of(box_) + bytes_of(ref_position_) +
          bytes_of(ref_orientation_) + bytes_of(id_) + bytes_of(generation_) + bytes_of(pairs_) +

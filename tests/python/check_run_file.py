@@ -29,7 +29,7 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 # dtype kinds: 'f' float64, 'u' unsigned, 'i' signed, 's' string.
 META_COMMON = {
@@ -39,7 +39,9 @@ META_COMMON = {
 META_PACKING = dict(META_COMMON, **{
     "seed": "u", "target_porosity": "f", "porosity": "f", "surface_height": "f",
     "porosity_after_deposition": "f", "deposition_time": "f", "vibration_time": "f",
-    "settle_time": "f", "reached_target": "i", "steps": "u", "particle_steps": "u",
+    "settle_time": "f", "rest_time": "f", "rest_speed": "f", "rest_releases": "u", "rest_drift": "f",
+    "blocks_placed": "u", "blocks_removed": "u",
+    "reached_target": "i", "steps": "u", "particle_steps": "u",
     "particle_count": "u",
 })
 META_RUN = dict(META_COMMON, **{
@@ -70,9 +72,11 @@ SUMMARY = {
     "window": ("m", "f"), "sample_count": ("1", "u"), "mean_shear_force": ("N", "f"),
     "max_shear_force": ("N", "f"), "mean_shear_resistance": ("Pa", "f"),
     "max_shear_strength": ("Pa", "f"), "breakage_events": ("1", "u"),
+    "breakage_events_before_shearing": ("1", "u"), "breakage_events_during_shearing": ("1", "u"),
     "initial_particles": ("1", "u"), "final_particles": ("1", "u"), "porosity": ("1", "f"),
     "porosity_consolidated": ("1", "f"), "lid_height_consolidated": ("m", "f"), "dilation": ("m", "f"), "time_step": ("s", "f"),
-    "critical_time_step": ("s", "f"), "consolidation_time": ("s", "f"), "steps": ("1", "u"),
+    "critical_time_step": ("s", "f"), "release_time": ("s", "f"), "consolidation_time": ("s", "f"),
+    "shear_start_time": ("s", "f"), "steps": ("1", "u"),
     "particle_steps": ("1", "u"),
     "engine_steps": ("1", "u"), "engine_particle_steps": ("1", "u"),
     "engine_neighbour_rebuilds": ("1", "u"), "engine_pair_tests": ("1", "u"),
@@ -80,8 +84,10 @@ SUMMARY = {
     "breakage_passes": ("1", "u"), "breakage_particle_checks": ("1", "u"),
     "breakage_candidates": ("1", "u"), "breakage_skipped_few_contacts": ("1", "u"),
     "breakage_skipped_generation": ("1", "u"), "breakage_splits": ("1", "u"),
+    "breakage_sliver_planes": ("1", "u"),
     "breakage_refused_planes": ("1", "u"), "breakage_refused_time_step": ("1", "u"),
-    "breakage_refused_failures": ("1", "u"),
+    "breakage_refused_failures": ("1", "u"), "time_step_reductions": ("1", "u"),
+    "smallest_time_step": ("s", "f"), "mass_scaled_fragments": ("1", "u"), "fragment_added_mass": ("kg", "f"),
     "engine_lid_updates": ("1", "u"), "geometry_dimension": ("1", "u"), "lids": ("1", "u"),
     "snapshots": ("1", "u"), "snapshot_particles": ("1", "u"), "snapshot_contacts": ("1", "u"),
 }
@@ -379,6 +385,27 @@ def check_summary(c, f, series, breakage_count):
         c.expect(s["final_particles"] == s["initial_particles"] + s["breakage_events"],
                  f"/summary final_particles = {s['final_particles']} is not initial_particles "
                  f"{s['initial_particles']} + breakage_events {s['breakage_events']} (each split adds one)")
+    if have("breakage_events", "breakage_events_before_shearing", "breakage_events_during_shearing"):
+        c.expect(s["breakage_events_before_shearing"] + s["breakage_events_during_shearing"] == s["breakage_events"],
+                 f"/summary events before ({s['breakage_events_before_shearing']}) + during "
+                 f"({s['breakage_events_during_shearing']}) shearing != breakage_events {s['breakage_events']}")
+    if have("breakage_events_before_shearing", "shear_start_time") and "time" in f.get("breakage", {}):
+        times = f["breakage"]["time"][()]
+        before = int(sum(1 for t in times if t <= s["shear_start_time"]))
+        c.expect(before == s["breakage_events_before_shearing"],
+                 f"/breakage has {before} events at or before shear_start_time, the summary says "
+                 f"{s['breakage_events_before_shearing']}")
+    if "fragment_time_step" in g.attrs:
+        rule = g.attrs["fragment_time_step"]
+        rule = rule.decode() if isinstance(rule, bytes) else str(rule)
+        c.expect(rule in ("adaptive", "mass_scaling", "refuse"), f"/summary fragment_time_step = {rule!r}")
+        if have("fragment_added_mass", "breakage_refused_time_step"):
+            c.expect(rule == "mass_scaling" or s["fragment_added_mass"] == 0,
+                     f"/summary fragment_added_mass = {s['fragment_added_mass']} kg under {rule}")
+            c.expect(rule == "refuse" or s["breakage_refused_time_step"] == 0,
+                     f"/summary breakage_refused_time_step = {s['breakage_refused_time_step']} under {rule}")
+    else:
+        c.fail("/summary has no fragment_time_step attribute")
     if have("porosity"):
         c.expect(0 < s["porosity"] < 1, f"/summary porosity = {s['porosity']} outside (0, 1)")
     if have("time_step", "critical_time_step"):

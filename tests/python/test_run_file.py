@@ -118,9 +118,16 @@ def check_packing(path):
     if meta["particle_count"] != meta["particle_rows"]:
         raise Failure(f"{path}: particle_count {meta['particle_count']} but vertex_offset has "
                       f"{meta['particle_rows']} + 1 entries")
-    if abs(meta["porosity"] - meta["target_porosity"]) > 0.01:
-        raise Failure(f"{path}: porosity {meta['porosity']:.4f} is not within 0.01 of the target "
-                      f"{meta['target_porosity']:.4f}")
+    # The default fills the box to its height: the surface at rest within one block height
+    # (large blocks: 0.04 m) of H = 0.4 m, the excess struck off, the bed at rest when stored.
+    if meta["target_porosity"] != 0 or abs(meta["surface_height"] - 0.4) > 0.04:
+        raise Failure(f"{path}: surface height {meta['surface_height']:.4f} m is not within a block height "
+                      f"of the box height 0.4 m (target_porosity {meta['target_porosity']})")
+    if meta["blocks_removed"] <= 0 or meta["particle_count"] != meta["blocks_placed"] - meta["blocks_removed"]:
+        raise Failure(f"{path}: {meta['blocks_placed']} placed - {meta['blocks_removed']} struck off != "
+                      f"{meta['particle_count']} particles")
+    if not meta["rest_speed"] < 1e-4:
+        raise Failure(f"{path}: the stored packing is not at rest (largest speed {meta['rest_speed']} m/s)")
     return meta
 
 
@@ -174,8 +181,8 @@ def main():
         try:
             run(sim, ["pack", "run.toml", "-o", "packing.h5"], work)
             packing = check_packing(os.path.join(work, "packing.h5"))
-            print(f"packing.h5: {packing['particle_count']} particles, porosity {packing['porosity']:.4f} "
-                  f"(target {packing['target_porosity']:.4f})")
+            print(f"packing.h5: {packing['particle_count']} particles, porosity {packing['porosity']:.4f}, "
+                  f"surface at {packing['surface_height']:.4f} m")
 
             p = run(sim, ["shear", "run.toml", "--packing", "packing.h5", "-o", "run.h5"], work)
             check_time_step_warning(p.stderr, os.path.join(work, "run.h5"))

@@ -543,31 +543,6 @@ TEST(FailurePlane, CallerPredicateRefusesPlanesInDecreasingFailureOrder) {
   EXPECT_GE(none.max_failure, free.best->failure);
 }
 
-// Slivers are not admissible: a load pair near a corner chips a tiny corner at the highest F,
-// but every fragment the search accepts is at least min_fragment_area_fraction of the parent.
-TEST(FailurePlane, SliversAreNotAdmissible) {
-  const ConvexPolygon r = ConvexPolygon::rectangle(kW, kH);
-  const std::vector<Load> loads = {{{0.028, -0.020}, {0.0, 400.0}, 0},
-                                   {{-0.010, 0.020}, {0.0, -400.0}, 1}};
-  BreakageParams p = params(1.0 / 20.0);
-  p.max_admissibility_tries = 1000000;  // every failing plane may be tried
-  const FailureSearch s = find_failure_plane(r, kT, loads, p);
-  ASSERT_TRUE(s.best.has_value());
-  EXPECT_GT(s.rejected, 0);  // the corner chips
-  // With the search bounded to fewer tries than there are chips, the block stays whole.
-  BreakageParams bounded = p;
-  bounded.max_admissibility_tries = static_cast<int>(s.rejected);
-  const FailureSearch b = find_failure_plane(r, kT, loads, bounded);
-  EXPECT_FALSE(b.best.has_value());
-  EXPECT_EQ(b.rejected, s.rejected);
-  EXPECT_GE(b.max_failure, s.best->failure);
-  ASSERT_TRUE(s.fragments.has_value());
-  const double min_area = p.min_fragment_area_fraction * area(r);
-  EXPECT_GT(area(s.fragments->first), min_area);
-  EXPECT_GT(area(s.fragments->second), min_area);
-  EXPECT_LT(s.best->failure, s.max_failure);
-}
-
 // The search's pruning (the force bound, the per-edge length ranges, the floating-point filter of
 // the sign tests) only skips work: on random particles, loads and strengths it finds exactly what
 // a brute force over boundary_mesh x loads x both parts with evaluate_candidate finds. A quarter
@@ -609,13 +584,58 @@ BruteForce brute_force(const ConvexPolygon& omega, double t, const std::vector<L
   std::stable_sort(failing.begin(), failing.end(), [](const CandidatePlane& a, const CandidatePlane& b) {
     return a.failure > b.failure;
   });
+  const double min_width = p.min_fragment_width_fraction * w;
   for (const CandidatePlane& f : failing) {
-    if (split_polygon(omega, f.origin, f.end, p.min_fragment_area_fraction * area(omega))) {
+    const auto parts = split_polygon(omega, f.origin, f.end, p.min_fragment_area_fraction * area(omega));
+    if (parts && polygon_width(parts->first) >= min_width && polygon_width(parts->second) >= min_width) {
       out.best = f;
       break;
     }
   }
   return out;
+}
+
+// Slivers are not admissible, and admissibility comes before F (SPEC.md section 4.7): a load
+// pair near a corner chips a tiny corner at the highest F, and the particle breaks on its most
+// critical admissible plane instead, however many slivers fail first (a brute force over every
+// candidate, sorted by F and split exactly, finds the same plane).
+TEST(FailurePlane, AParticleWhoseMostCriticalPlaneIsASliverBreaksOnItsMostCriticalAdmissiblePlane) {
+  const ConvexPolygon r = ConvexPolygon::rectangle(kW, kH);
+  const std::vector<Load> loads = {{{0.028, -0.020}, {0.0, 400.0}, 0},
+                                   {{-0.010, 0.020}, {0.0, -400.0}, 1}};
+  // A fine mesh: many mesh points near the loaded corner, each the end of a failing chip line.
+  const BreakageParams p = params(1.0 / 400.0);
+  const FailureSearch s = find_failure_plane(r, kT, loads, p);
+  ASSERT_TRUE(s.best.has_value());
+  ASSERT_TRUE(s.fragments.has_value());
+  // Many failing lines cut slivers, among them the most critical one (max_failure > best F),
+  // more than the 64 planes that the search used to try before giving up.
+  EXPECT_GT(s.slivers, 64);
+  EXPECT_LT(s.best->failure, s.max_failure);
+  EXPECT_GE(s.best->failure, 0.0);
+  EXPECT_EQ(s.rejected, 0);  // the filter left nothing for the exact split to refuse
+  const double min_area = p.min_fragment_area_fraction * area(r);
+  EXPECT_GT(area(s.fragments->first), min_area);
+  EXPECT_GT(area(s.fragments->second), min_area);
+  // The most critical admissible plane: the brute force's.
+  const BruteForce ref = brute_force(r, kT, loads, p);
+  ASSERT_TRUE(ref.best.has_value());
+  EXPECT_EQ(s.best->load, ref.best->load);
+  EXPECT_EQ(s.best->mesh_point, ref.best->mesh_point);
+  EXPECT_EQ(s.best->failure, ref.best->failure);
+  // The sliver that fails most critically: F above best, a part below the threshold.
+  const std::vector<Vec2> mesh = boundary_mesh(r, p.mesh_spacing * kW);
+  bool found_sliver_above = false;
+  for (int i = 0; i < 2; ++i) {
+    for (const Vec2& k : mesh) {
+      const double f = std::max(evaluate_candidate(loads, i, k, 1, kT, p).failure,
+                                evaluate_candidate(loads, i, k, -1, kT, p).failure);
+      if (f <= s.best->failure || (k - loads[static_cast<std::size_t>(i)].point).norm() < p.min_line_fraction * kW) continue;
+      const auto parts = split_polygon(r, loads[static_cast<std::size_t>(i)].point, k, 0.0);
+      if (parts && std::min(area(parts->first), area(parts->second)) < min_area) found_sliver_above = true;
+    }
+  }
+  EXPECT_TRUE(found_sliver_above);
 }
 
 TEST(FailurePlane, PrunedSearchFindsWhatABruteForceFinds) {
@@ -629,7 +649,6 @@ TEST(FailurePlane, PrunedSearchFindsWhatABruteForceFinds) {
         : random_convex(rng, 4 + static_cast<int>(rng.below(10)), 0.5 * size, at);
     if (omega.size() < 3 || validation_error(omega)) continue;
     BreakageParams p = params(1.0 / 20.0);
-    p.max_admissibility_tries = 1000000;  // the brute force tries every failing plane
     p.internal_friction = rng.uniform(0.0, 1.0);
     p.internal_cohesion = trial % 10 == 0 ? 0.0 : kC * std::pow(10.0, rng.uniform(-1.0, 0.5));
     const double w = longest_edge(omega);

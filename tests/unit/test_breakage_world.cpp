@@ -201,17 +201,20 @@ TEST(BreakageWorld, InfiniteCohesionDoesNoBreakageWork) {
   EXPECT_EQ(strong.world.breakage_counters().splits, 0u);
 }
 
-TEST(BreakageWorld, FragmentsThatWouldBreakTheTimeStepAreRefused) {
-  // At 0.99 of the allowed step for the whole block, any fragment (smaller, lighter) would have
-  // a critical step below the limit: every failing plane is refused and recorded, nothing
-  // breaks, and the run stays stable.
+// At 0.99 of the allowed step for the whole block, any fragment (smaller, lighter) has a
+// critical step below the limit: every failing plane would be refused by the old rule.
+EngineParams just_below_the_block_limit() {
   EngineParams p;
-  {
-    PrismWorld probe(p);
-    probe.add_particle(box(-0.015, 0.0, 0.015, 0.02), 0.04);
-    p.time_step = 0.99 * p.time_step_safety * probe.critical_time_step();
-  }
+  PrismWorld probe(p);
+  probe.add_particle(box(-0.015, 0.0, 0.015, 0.02), 0.04);
+  p.time_step = 0.99 * p.time_step_safety * probe.critical_time_step();
+  return p;
+}
+
+TEST(FragmentTimeStep, RefusingMeansNothingBreaksAndEveryRefusalIsCounted) {
+  const EngineParams p = just_below_the_block_limit();
   Press press(p, 0.02);
+  press.world.set_fragment_time_step(FragmentTimeStep::refuse);
   press.world.set_breakage(weak(10e3));
   press.world.run(static_cast<std::uint64_t>(0.002 / 0.02 / p.time_step));  // 2 mm of travel
   const auto& c = press.world.breakage_counters();
@@ -219,12 +222,97 @@ TEST(BreakageWorld, FragmentsThatWouldBreakTheTimeStepAreRefused) {
   EXPECT_GT(c.refused_time_step, 0u);
   EXPECT_GT(c.refused_failures, 0u);
   for (const Vec2& x : press.world.positions()) EXPECT_TRUE(x.allFinite());
-  // With the default step the same press breaks the block.
-  EngineParams d;
-  Press ok(d, 0.02);
-  ok.world.set_breakage(weak(10e3));
-  ok.world.run(static_cast<std::uint64_t>(0.002 / 0.02 / d.time_step));
-  EXPECT_GT(ok.world.breakage_counters().splits, 0u);
+}
+
+// The same press under the two rules that never suppress a fragment: the block breaks, the
+// fragments fit the step, and the pressed fragments stay stable for 1e5 steps afterwards.
+void breaks_and_stays_stable(FragmentTimeStep rule) {
+  const EngineParams p = just_below_the_block_limit();
+  Press press(p, 0.02);
+  PrismWorld& w = press.world;
+  w.set_fragment_time_step(rule);
+  w.set_breakage(weak(10e3));
+  const auto travel = static_cast<std::uint64_t>(0.002 / 0.02 / p.time_step);
+  for (std::uint64_t k = 0; k < travel && w.breakage_counters().splits == 0; ++k) w.step();
+  const auto& c = w.breakage_counters();
+  ASSERT_GT(c.splits, 0u) << fragment_time_step_name(rule);
+  EXPECT_EQ(c.refused_time_step, 0u);
+  EXPECT_EQ(c.refused_failures, 0u);
+  // Every particle now fits the step: the run passes its own time-step check.
+  EXPECT_LE(w.time_step(), w.params().time_step_safety * w.critical_time_step() * (1.0 + 1e-12));
+  if (rule == FragmentTimeStep::adaptive) {
+    EXPECT_LT(w.time_step(), p.time_step);
+    EXPECT_GT(c.time_step_reductions, 0u);
+    EXPECT_EQ(c.mass_scaled_fragments, 0u);
+    EXPECT_NEAR(w.total_mass(), 917.0 * 0.03 * 0.02 * 0.04, 1e-15);
+  } else {
+    EXPECT_EQ(w.time_step(), p.time_step);
+    EXPECT_GT(c.mass_scaled_fragments, 0u);
+    EXPECT_GT(c.added_mass, 0.0);
+    EXPECT_NEAR(w.total_mass(), 917.0 * 0.03 * 0.02 * 0.04 + c.added_mass, 1e-15);
+  }
+  // Hold the plate where it is: 1e5 steps of pressed fragments (squeezed sideways out of the
+  // press, some of them), overlaps bounded and no energy blow-up: the elastic energy the press
+  // stored is of order f^2 / k, far below 1 mJ.
+  w.set_boundary_velocity(press.plate, Vec2(0.0, 0.0));
+  double deepest = 0.0, most_energy = 0.0;
+  for (int k = 0; k < 100000; ++k) {
+    w.step();
+    deepest = std::max(deepest, w.max_overlap_depth());
+    most_energy = std::max(most_energy, w.kinetic_energy());
+  }
+  EXPECT_LT(deepest, 0.05 * 0.02) << fragment_time_step_name(rule);  // 5 % of the block's height
+  EXPECT_LT(most_energy, 1e-3) << fragment_time_step_name(rule);
+  for (const Vec2& x : w.positions()) EXPECT_TRUE(x.allFinite());
+}
+
+TEST(FragmentTimeStep, WithTheAdaptiveStepTheBlockBreaksAndTheRunStaysStable) {
+  breaks_and_stays_stable(FragmentTimeStep::adaptive);
+}
+
+TEST(FragmentTimeStep, WithMassScalingTheBlockBreaksAndTheRunStaysStable) {
+  breaks_and_stays_stable(FragmentTimeStep::mass_scaling);
+}
+
+// One split of a free, moving, spinning block, in isolation (no gravity, no contacts).
+// Adaptive: mass and linear momentum are conserved to round-off, only Δt changes.
+// Mass scaling: each fragment keeps the velocity of the parent's velocity field, so the mass
+// grows by exactly the reported added mass and the momentum by the added mass times the
+// fragments' velocities; the weight stays that of the true mass.
+TEST(FragmentTimeStep, ConservationOfOneSplitUnderEachRule) {
+  for (FragmentTimeStep rule : {FragmentTimeStep::adaptive, FragmentTimeStep::mass_scaling}) {
+    EngineParams p = just_below_the_block_limit();
+    p.gravity = Vec2(0.0, 0.0);
+    PrismWorld w(p);
+    w.set_fragment_time_step(rule);
+    w.add_particle(box(-0.015, 0.0, 0.015, 0.02), 0.04, Vec2(0.3, -0.2), 5.0);
+    w.initialize();
+    const double m0 = w.total_mass();
+    const Vec2 p0 = w.linear_momentum();
+    ASSERT_TRUE(w.split_particle(0, Vec2(-0.004, -0.01), Vec2(0.006, 0.03)));
+    ASSERT_EQ(w.particle_count(), 2u);
+    const auto& c = w.breakage_counters();
+    if (rule == FragmentTimeStep::adaptive) {
+      EXPECT_EQ(c.added_mass, 0.0);
+      EXPECT_NEAR(w.total_mass(), m0, 1e-16);
+      EXPECT_NEAR((w.linear_momentum() - p0).norm(), 0.0, 1e-15 * p0.norm());
+      EXPECT_LT(w.time_step(), p.time_step);
+      for (std::uint32_t i = 0; i < 2; ++i) EXPECT_DOUBLE_EQ(w.gravity_scale(i), 1.0);
+    } else {
+      EXPECT_EQ(w.time_step(), p.time_step);
+      EXPECT_NEAR(w.total_mass(), m0 + c.added_mass, 1e-16);
+      Vec2 expected = p0;
+      double true_mass = 0.0;
+      for (std::uint32_t i = 0; i < 2; ++i) {
+        const double added = w.masses()[i] * (1.0 - w.gravity_scale(i));
+        expected += added * w.velocities()[i];
+        true_mass += w.masses()[i] * w.gravity_scale(i);
+      }
+      EXPECT_NEAR((w.linear_momentum() - expected).norm(), 0.0, 1e-14 * p0.norm());
+      EXPECT_NEAR(true_mass, m0, 1e-15);  // the weight is that of the true mass
+      EXPECT_GT((w.linear_momentum() - p0).norm(), 1e-6 * p0.norm());  // momentum did grow
+    }
+  }
 }
 
 TEST(BreakageWorld, CheckIntervalSetsHowOftenTheCheckRuns) {

@@ -59,7 +59,10 @@ TEST(RunFile, EmptyFileGivesTheSpecDefaults) {
   EXPECT_EQ(p.packing.size_class, "small");
   EXPECT_EQ(p.packing.block.width, 0.030);
   EXPECT_EQ(p.packing.block.height, 0.020);
-  EXPECT_EQ(p.packing.target_porosity, 0.35);
+  EXPECT_EQ(p.packing.target_porosity, 0.0);  // fill the box to its height
+  EXPECT_TRUE(p.packing.fills_to_height());
+  EXPECT_EQ(p.packing.deposition_friction, p.engine.friction_particle);  // no raised friction
+  EXPECT_EQ(p.fidelity.fragment_time_step, "mass_scaling");
   EXPECT_EQ(p.engine.youngs_modulus, 1.0e9);
   EXPECT_EQ(p.engine.plastic_limit, 1.0e6);
   EXPECT_EQ(p.engine.friction_particle, 0.3);
@@ -105,11 +108,13 @@ deposition_friction = 0.8
 deposition_damping = 5.0
 vibration_amplitude = 0.002
 vibration_frequency = 12.5
+vibration_time = 0.7
 vibration_burst = 0.3
 vibration_time_limit = 4.0
 deposition_time_limit = 2.5
 settle_time_limit = 1.5
 settle_kinetic_energy = 2e-6
+rest_speed = 2e-4
 
 [material]
 density = 900
@@ -125,6 +130,7 @@ cohesion = 250e3
 friction = 0.7
 generation_limit = 2
 min_fragment_area_fraction = 0.03
+min_fragment_width_fraction = 0.04
 
 [loading]
 pressure = 11030
@@ -172,11 +178,13 @@ TEST(RunFile, EveryKeyMapsToItsField) {
   EXPECT_EQ(k.deposition_damping, 5.0);
   EXPECT_EQ(k.vibration_amplitude, 0.002);
   EXPECT_EQ(k.vibration_frequency, 12.5);
+  EXPECT_EQ(k.vibration_time, 0.7);
   EXPECT_EQ(k.vibration_burst, 0.3);
   EXPECT_EQ(k.vibration_time_limit, 4.0);
   EXPECT_EQ(k.deposition_time_limit, 2.5);
   EXPECT_EQ(k.settle_time_limit, 1.5);
   EXPECT_EQ(k.settle_kinetic_energy, 2e-6);
+  EXPECT_EQ(k.rest_speed, 2e-4);
 
   EXPECT_EQ(p.engine.density, 900.0);
   EXPECT_EQ(p.engine.youngs_modulus, 2e9);
@@ -190,6 +198,7 @@ TEST(RunFile, EveryKeyMapsToItsField) {
   EXPECT_EQ(p.breakage.internal_friction, 0.7);
   EXPECT_EQ(p.breakage.generation_limit, 2);
   EXPECT_EQ(p.breakage.min_fragment_area_fraction, 0.03);
+  EXPECT_EQ(p.breakage.min_fragment_width_fraction, 0.04);
 
   EXPECT_EQ(p.confining_pressure, 11030.0);
   EXPECT_EQ(p.load_mode, LoadMode::constant);
@@ -380,7 +389,7 @@ TEST(RunFile, LoadRunFileReadsAndNamesThePath) {
 
 const std::vector<std::string> kKnobs = {"mode", "time_step", "time_step_fraction", "shear_rate",
                                          "breakage_check_interval", "mesh_spacing", "sample_interval",
-                                         "max_shear_displacement"};
+                                         "max_shear_displacement", "fragment_time_step"};
 
 // The keys of each [table] of a TOML text, read line by line: independent of the library, so
 // that it checks the file itself rather than the parser's view of it.
@@ -493,20 +502,22 @@ std::vector<Mutation> mutations() {
       {"packing.deposition_damping", [](ShearRunParams& p) { p.packing.deposition_damping = 2.0 / 3.0; }},
       {"packing.vibration_amplitude", [](ShearRunParams& p) { p.packing.vibration_amplitude = 0.004; }},
       {"packing.vibration_frequency", [](ShearRunParams& p) { p.packing.vibration_frequency = 100.0 / 3.0; }},
+      {"packing.vibration_time", [](ShearRunParams& p) { p.packing.vibration_time = 0.75; }},
       {"packing.vibration_burst", [](ShearRunParams& p) { p.packing.vibration_burst = 0.25; }},
       {"packing.vibration_time_limit", [](ShearRunParams& p) { p.packing.vibration_time_limit = 7.0; }},
       {"packing.deposition_time_limit", [](ShearRunParams& p) { p.packing.deposition_time_limit = 3.5; }},
       {"packing.settle_time_limit", [](ShearRunParams& p) { p.packing.settle_time_limit = 2.5; }},
       {"packing.settle_kinetic_energy", [](ShearRunParams& p) { p.packing.settle_kinetic_energy = 1e-300; }},
+      {"packing.rest_speed", [](ShearRunParams& p) { p.packing.rest_speed = 3e-5; }},
       {"breakage.internal_cohesion", [](ShearRunParams& p) { p.breakage.internal_cohesion = 250e3; }},
       {"breakage.internal_friction", [](ShearRunParams& p) { p.breakage.internal_friction = 0.7; }},
       {"breakage.mesh_spacing", [](ShearRunParams& p) { p.breakage.mesh_spacing = 0.1; }},
       {"breakage.min_line_fraction", [](ShearRunParams& p) { p.breakage.min_line_fraction = 0.04; }},
       {"breakage.boundary_band_fraction", [](ShearRunParams& p) { p.breakage.boundary_band_fraction = 2e-3; }},
       {"breakage.min_fragment_area_fraction", [](ShearRunParams& p) { p.breakage.min_fragment_area_fraction = 0.01; }},
+      {"breakage.min_fragment_width_fraction", [](ShearRunParams& p) { p.breakage.min_fragment_width_fraction = 0.03; }},
       {"breakage.generation_limit", [](ShearRunParams& p) { p.breakage.generation_limit = 5; }},
       {"breakage.check_interval", [](ShearRunParams& p) { p.breakage.check_interval = 7; }},
-      {"breakage.max_admissibility_tries", [](ShearRunParams& p) { p.breakage.max_admissibility_tries = 8; }},
       {"confining_pressure", [](ShearRunParams& p) { p.confining_pressure = 11.03e3; }},
       {"load_mode", [](ShearRunParams& p) { p.load_mode = LoadMode::constant; }},
       {"lid_rotation", [](ShearRunParams& p) { p.lid_rotation = LidRotation::fixed; }},
@@ -527,6 +538,7 @@ std::vector<Mutation> mutations() {
       {"fidelity.mesh_spacing", [](ShearRunParams& p) { p.fidelity.mesh_spacing = 0.2; }},
       {"fidelity.sample_interval", [](ShearRunParams& p) { p.fidelity.sample_interval = 0.002; }},
       {"fidelity.max_shear_displacement", [](ShearRunParams& p) { p.fidelity.max_shear_displacement = 0.3; }},
+      {"fidelity.fragment_time_step", [](ShearRunParams& p) { p.fidelity.fragment_time_step = "adaptive"; }},
   };
   add_engine_mutations(m, "packing.engine.", [](ShearRunParams& p) -> EngineParams& { return p.packing.engine; });
   add_engine_mutations(m, "engine.", [](ShearRunParams& p) -> EngineParams& { return p.engine; });
@@ -547,9 +559,9 @@ TEST(CanonicalJson, StructSizesMatchTheFieldLists) {
   EXPECT_EQ(sizeof(BlockSpec), 24u) << "BlockSpec changed";
   EXPECT_EQ(sizeof(EngineParams), 128u) << "EngineParams changed";
   EXPECT_EQ(sizeof(BreakageParams), 64u) << "BreakageParams changed";
-  EXPECT_EQ(sizeof(Fidelity), 120u) << "Fidelity changed";
-  EXPECT_EQ(sizeof(PackingParams), 304u) << "PackingParams changed";
-  EXPECT_EQ(sizeof(ShearRunParams), 704u) << "ShearRunParams changed";
+  EXPECT_EQ(sizeof(Fidelity), 152u) << "Fidelity changed";
+  EXPECT_EQ(sizeof(PackingParams), 320u) << "PackingParams changed";
+  EXPECT_EQ(sizeof(ShearRunParams), 752u) << "ShearRunParams changed";
 }
 
 TEST(CanonicalJson, EveryFieldChangesTheRecord) {

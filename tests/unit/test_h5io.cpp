@@ -89,6 +89,12 @@ Packing synthetic_packing() {
   p.deposition_time = rng.uniform();
   p.vibration_time = 5e-324;
   p.settle_time = std::nextafter(2.0, 3.0);
+  p.rest_time = 0.37;
+  p.rest_speed = 9.5e-5;
+  p.rest_releases = 3;
+  p.rest_drift = 2.5e-5;
+  p.blocks_placed = 90;
+  p.blocks_removed = 83;
   p.reached_target = true;
   p.steps = std::numeric_limits<std::uint64_t>::max();
   p.particle_steps = 1234567890123ULL;
@@ -104,6 +110,8 @@ ShearRunSummary distinct_summary() {
               .mean_shear_resistance = 4.2e3,
               .max_shear_strength = 7.5e3};
   s.breakage_events = 3;
+  s.breakage_events_before_shearing = 1;
+  s.breakage_events_during_shearing = 2;
   s.initial_particles = 40;
   s.final_particles = 43;
   s.porosity = 0.1 + 0.2;
@@ -112,7 +120,10 @@ ShearRunSummary distinct_summary() {
   s.dilation = -1e-300;
   s.time_step = 5e-6;
   s.critical_time_step = 2.5e-5;
+  s.release_time = 0.03;
   s.consolidation_time = 0.07;
+  s.shear_start_time = 0.1 + 0.2;
+  s.fragment_time_step = "mass_scaling";
   s.steps = 100001;
   s.particle_steps = 4000040;
   s.engine = {.steps = 100002,
@@ -128,7 +139,12 @@ ShearRunSummary distinct_summary() {
                 .splits = 16,
                 .refused_planes = 17,
                 .refused_time_step = 18,
-                .refused_failures = 19};
+                .refused_failures = 19,
+                .time_step_reductions = 20,
+                .mass_scaled_fragments = 21,
+                .added_mass = 0.1 + 0.7,
+                .smallest_time_step = 4.5e-6};
+  s.breakage.sliver_planes = 22;
   return s;
 }
 
@@ -268,6 +284,12 @@ TEST_F(H5io, PackingRoundTripIsBitIdentical) {
   EXPECT_TRUE(same_bits(read.deposition_time, written.deposition_time));
   EXPECT_TRUE(same_bits(read.vibration_time, written.vibration_time));
   EXPECT_TRUE(same_bits(read.settle_time, written.settle_time));
+  EXPECT_TRUE(same_bits(read.rest_time, written.rest_time));
+  EXPECT_TRUE(same_bits(read.rest_speed, written.rest_speed));
+  EXPECT_EQ(read.rest_releases, written.rest_releases);
+  EXPECT_TRUE(same_bits(read.rest_drift, written.rest_drift));
+  EXPECT_EQ(read.blocks_placed, written.blocks_placed);
+  EXPECT_EQ(read.blocks_removed, written.blocks_removed);
   EXPECT_EQ(read.reached_target, written.reached_target);
   EXPECT_EQ(read.steps, written.steps);
   EXPECT_EQ(read.particle_steps, written.particle_steps);
@@ -340,6 +362,11 @@ TEST_F(H5io, RunSummaryReadsBackEveryValue) {
   EXPECT_EQ(b.time_step, a.time_step);
   EXPECT_EQ(b.critical_time_step, a.critical_time_step);
   EXPECT_EQ(b.consolidation_time, a.consolidation_time);
+  EXPECT_EQ(b.release_time, a.release_time);
+  EXPECT_EQ(b.shear_start_time, a.shear_start_time);
+  EXPECT_EQ(b.fragment_time_step, a.fragment_time_step);
+  EXPECT_EQ(b.breakage_events_before_shearing, a.breakage_events_before_shearing);
+  EXPECT_EQ(b.breakage_events_during_shearing, a.breakage_events_during_shearing);
   EXPECT_EQ(b.steps, a.steps);
   EXPECT_EQ(b.particle_steps, a.particle_steps);
   EXPECT_EQ(b.engine.steps, a.engine.steps);
@@ -356,6 +383,11 @@ TEST_F(H5io, RunSummaryReadsBackEveryValue) {
   EXPECT_EQ(b.breakage.refused_planes, a.breakage.refused_planes);
   EXPECT_EQ(b.breakage.refused_time_step, a.breakage.refused_time_step);
   EXPECT_EQ(b.breakage.refused_failures, a.breakage.refused_failures);
+  EXPECT_EQ(b.breakage.sliver_planes, a.breakage.sliver_planes);
+  EXPECT_EQ(b.breakage.time_step_reductions, a.breakage.time_step_reductions);
+  EXPECT_EQ(b.breakage.mass_scaled_fragments, a.breakage.mass_scaled_fragments);
+  EXPECT_EQ(b.breakage.added_mass, a.breakage.added_mass);
+  EXPECT_EQ(b.breakage.smallest_time_step, a.breakage.smallest_time_step);
 }
 
 TEST_F(H5io, XdmfRefersToTheH5ByBasename) {

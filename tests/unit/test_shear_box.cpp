@@ -6,9 +6,12 @@
 #include <cstring>
 #include <limits>
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include "rubble/bed.hpp"
 #include "rubble/error.hpp"
+#include "rubble/rng.hpp"
 #include "rubble/shear_box.hpp"
 
 namespace {
@@ -17,7 +20,7 @@ using namespace rubble;
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
-PackingParams large_packing(std::uint64_t seed, double porosity = 0.30) {
+PackingParams large_packing(std::uint64_t seed, double porosity = 0.0) {
   PackingParams p;
   p.size_class = "large";
   p.block.width = 0.060;
@@ -128,13 +131,17 @@ class ShearBox : public ::testing::Test {
   static inline Packing* packing_ = nullptr;
 };
 
-TEST_F(ShearBox, PackingReachesTheTargetPorosity) {
+TEST_F(ShearBox, PackingFillsTheBoxToItsHeight) {
   const Packing& k = packing();
-  EXPECT_EQ(k.particles.size(), static_cast<std::size_t>(k.params.block_count()));
-  EXPECT_NEAR(k.porosity, 0.30, 0.01);
+  // More blocks were deposited than the box holds; the excess was struck off the top.
+  EXPECT_EQ(k.blocks_placed, static_cast<std::uint64_t>(k.params.block_count()));
+  EXPECT_GT(k.blocks_removed, 0u);
+  EXPECT_EQ(k.particles.size(), k.blocks_placed - k.blocks_removed);
   EXPECT_TRUE(k.reached_target);
-  // Deposition alone left the bed looser: the vibration did the compaction.
-  EXPECT_GT(k.porosity_after_deposition, 0.31);
+  // The surface at rest lies at H within one block height; the porosity is what it gives.
+  EXPECT_NEAR(k.surface_height, 0.4, 0.04);
+  EXPECT_GT(k.porosity, 0.15);
+  EXPECT_LT(k.porosity, 0.35);
   EXPECT_GT(k.vibration_time, 0.0);
   // The recorded porosity is the SPEC measurement of the stored arrangement.
   PrismWorld world(k.params.engine);
@@ -151,6 +158,74 @@ TEST_F(ShearBox, PackingReachesTheTargetPorosity) {
     }
 }
 
+// SPEC.md section 5, preparation step 4: the stored packing is at rest at the run's own
+// friction and material, with no preparation aid. Released without a lid (a new World at the
+// study's μ_c = 0.3, no drag, no tangential history), no block moves more than 1 % of its
+// height in 0.2 s. A packing deposited at a raised friction (the preparation before «7») and
+// stored without the last phase fails this: checked on the same seed, so the test can fail.
+double largest_displacement_when_released(const std::vector<PackedParticle>& particles, const PackingParams& p,
+                                          double seconds) {
+  PrismWorld world(p.engine);
+  add_shear_box(world, p.box_length, p.box_height, 2.0 * p.box_height, 0.0);
+  for (const auto& q : particles)
+    world.add_particle(ConvexPolygon(q.vertices.begin(), q.vertices.end()), p.block.thickness, q.velocity,
+                       q.angular_velocity);
+  const std::vector<Vec2> start = world.positions();
+  std::vector<double> turned(start.size(), 0.0);
+  world.run(static_cast<std::uint64_t>(std::llround(seconds / p.engine.time_step)));
+  double worst = 0.0;
+  for (std::size_t i = 0; i < start.size(); ++i) {
+    double r = 0.0;
+    for (const Vec2& v : world.body_shapes()[i]) r = std::max(r, v.norm());
+    worst = std::max(worst, (world.positions()[i] - start[i]).norm() + std::abs(world.orientations()[i]) * r);
+  }
+  return worst;
+}
+
+TEST_F(ShearBox, AStoredPackingStaysAtRestWhenReleasedAtTheRunsFriction) {
+  const Packing& k = packing();
+  EXPECT_LT(k.rest_speed, k.params.rest_speed);
+  const double moved = largest_displacement_when_released(k.particles, k.params, 0.2);
+  fmt::print("  released packing: largest displacement {:.3g} m in 0.2 s\n", moved);
+  EXPECT_LT(moved, 0.01 * k.params.block.height);
+
+  // A bed deposited the way packings were made before «7» (μ_c = 1.0 and a drag of 10 1/s,
+  // stored once its kinetic energy decayed) is not at rest at μ_c = 0.3: it slumps, and this
+  // check sees it.
+  EngineParams aided = k.params.engine;
+  aided.friction_particle = aided.friction_wall = 1.0;
+  aided.global_damping = 10.0;
+  PrismWorld bed(aided);
+  add_shear_box(bed, 0.6, 0.4, 1.2, 0.0);
+  Rng rng(1);
+  ASSERT_EQ(place_random_blocks(bed, rng, static_cast<int>(k.particles.size()), k.params.block, 0.0, 0.6, 0.0, 0.9),
+            static_cast<int>(k.particles.size()));
+  bed.run(static_cast<std::uint64_t>(2.0 / aided.time_step));
+  ASSERT_LT(bed.kinetic_energy() / static_cast<double>(bed.particle_count()), k.params.settle_kinetic_energy);
+  std::vector<PackedParticle> old(bed.particle_count());
+  for (std::size_t i = 0; i < old.size(); ++i) {
+    old[i].vertices.assign(bed.world_shapes()[i].begin(), bed.world_shapes()[i].end());
+    old[i].velocity = bed.velocities()[i];
+    old[i].angular_velocity = bed.angular_velocities()[i];
+  }
+  const double slump = largest_displacement_when_released(old, k.params, 0.2);
+  fmt::print("  a mu_c = 1.0 bed with drag, released at 0.3: largest displacement {:.3g} m\n", slump);
+  EXPECT_GT(slump, 0.01 * k.params.block.height);
+}
+
+TEST(Packing, ATargetPorosityTheRestingBedCannotHoldIsAClearError) {
+  PackingParams p = large_packing(3, 0.40);
+  try {
+    make_packing(p);
+    FAIL() << "a target porosity of 0.40 at mu_c = 0.3 must be refused";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.code(), ErrorCode::invalid_input);
+    const std::string m = e.what();
+    EXPECT_NE(m.find("packing.porosity = 0.4 could not be reached"), std::string::npos) << m;
+    EXPECT_NE(m.find("packing.porosity_tolerance"), std::string::npos) << m;
+  }
+}
+
 TEST_F(ShearBox, SameSeedGivesTheSamePackingOnAnyThreadCountOtherSeedsDiffer) {
   PackingParams p = large_packing(1);
   p.engine.threads = 2;
@@ -162,7 +237,7 @@ TEST_F(ShearBox, SameSeedGivesTheSamePackingOnAnyThreadCountOtherSeedsDiffer) {
   const Packing other = make_packing(large_packing(2));
   EXPECT_FALSE(same_particles(other, packing()));
   EXPECT_NE(other.porosity, packing().porosity);
-  EXPECT_NEAR(other.porosity, 0.30, 0.01);
+  EXPECT_NEAR(other.surface_height, 0.4, 0.04);
 }
 
 // ---- confinement ---------------------------------------------------------------------------
@@ -200,6 +275,52 @@ TEST_F(ShearBox, UnderConfinementTheFloorCarriesTheLidLoadAndTheWeight) {
     EXPECT_LT(f, (n + weight) * 1.005);
     EXPECT_GT(f, (n + weight) * 0.85);
   }
+}
+
+// SPEC.md section 5, loading step 2: consolidation is quasi-static. On a sound packing the lid
+// at P = 5.75 kPa compacts the bed by at most 0.02 in porosity, and a ramp four times longer
+// gives the same consolidated porosity and the same breakage before shearing. Tolerances: the
+// porosity of the five packing seeds spreads by sd ≈ 0.006 (specimen study, README), so two
+// ramps on one packing must agree to 0.005. Breakage before shearing at c = 250 kPa is at most
+// a few events per run (before «7», 40 of 62 events per run of large blocks came before
+// shearing), and the two ramps must agree within one block's cascade to its third piece
+// (3 events): whether a single block on the edge of failure goes is chance, not the ramp.
+TEST_F(ShearBox, ConsolidationIsQuasiStatic) {
+  ShearRunParams r = run_params();
+  r.confining_pressure = 5.75e3;
+  r.fidelity.shear_rate = 0.01;
+  r.fidelity.max_shear_displacement = 1.0e-4;
+  r.fidelity.sample_interval = 5.0e-5;
+  r.analysis_window = 1.0e-4;
+  const ShearRunResult base = run_shear_test(packing(), r);
+  const double drop = packing().porosity - base.summary.porosity_consolidated;
+  ShearRunParams slow = r;
+  slow.consolidation_ramp_time = 4.0 * r.consolidation_ramp_time;
+  const ShearRunResult slower = run_shear_test(packing(), slow);
+  fmt::print("  consolidation at 5.75 kPa: porosity {:.4f} -> {:.4f} (ramp {} s), {:.4f} (ramp {} s)\n",
+             packing().porosity, base.summary.porosity_consolidated, r.consolidation_ramp_time,
+             slower.summary.porosity_consolidated, slow.consolidation_ramp_time);
+  EXPECT_LE(drop, 0.02);
+  EXPECT_GE(drop, -0.005);  // a lid does not loosen a bed
+  EXPECT_NEAR(slower.summary.porosity_consolidated, base.summary.porosity_consolidated, 0.005);
+  EXPECT_GT(slower.summary.consolidation_time, base.summary.consolidation_time);
+
+  // With breakage at the study's reference strength: what breaks before shearing does not
+  // depend on the ramp.
+  r.breakage.internal_cohesion = 250e3;
+  slow.breakage.internal_cohesion = 250e3;
+  const ShearRunResult b1 = run_shear_test(packing(), r);
+  const ShearRunResult b4 = run_shear_test(packing(), slow);
+  fmt::print("  breakage before shearing at c = 250 kPa: {} (ramp {} s), {} (ramp {} s) of {} blocks\n",
+             b1.summary.breakage_events_before_shearing, r.consolidation_ramp_time,
+             b4.summary.breakage_events_before_shearing, slow.consolidation_ramp_time, packing().particles.size());
+  EXPECT_EQ(b1.summary.breakage_events_before_shearing + b1.summary.breakage_events_during_shearing,
+            b1.summary.breakage_events);
+  EXPECT_LE(b1.summary.breakage_events_before_shearing, packing().particles.size() / 20);
+  EXPECT_LE(b4.summary.breakage_events_before_shearing, packing().particles.size() / 20);
+  EXPECT_LE(std::abs(static_cast<long>(b1.summary.breakage_events_before_shearing) -
+                     static_cast<long>(b4.summary.breakage_events_before_shearing)),
+            3L);
 }
 
 TEST_F(ShearBox, NormalLoadFollowsPressureTimesShearPlaneArea) {
@@ -359,7 +480,10 @@ TEST_F(ShearBox, TheEngineDoesNoWorkForWhatASceneLacks) {
   EXPECT_EQ(sa.breakage.particle_checks, 0u);
   EXPECT_EQ(sa.breakage.candidates, 0u);
   EXPECT_EQ(sa.lids, 1u);
-  EXPECT_EQ(sa.engine.lid_updates, sa.steps);  // one lid, integrated on every step
+  // One lid, integrated on every step once it is placed: after the release of the packing.
+  EXPECT_GT(sa.release_time, 0.0);
+  EXPECT_EQ(sa.engine.lid_updates,
+            sa.steps - static_cast<std::uint64_t>(std::llround(sa.release_time / sa.time_step)));
   EXPECT_EQ(sa.snapshots, 0u);
   EXPECT_EQ(sa.snapshot_particles, 0u);
   EXPECT_EQ(sa.snapshot_contacts, 0u);

@@ -29,13 +29,17 @@
 //                                                         push into the part across the line)
 //                       F     = |tau| - (c + mu sigma)   (Pa; admissible while F < 0)
 //                   A line's F is the larger of its two parts' F; `side` says which part.
-//   failure         the largest F >= 0 over all candidates whose split is admissible: both
-//                   fragments valid (polygon.hpp validation_error), each above
-//                   min_fragment_area_fraction of the parent's area, and accepted by the caller's
-//                   predicate (e.g. the World's time-step limit). Failing candidates are tried in
-//                   decreasing F (ties: lower load index, then lower mesh index) until one is
-//                   admissible, at most max_admissibility_tries of them; the refused ones are
-//                   counted.
+//   failure         the largest F >= 0 over the admissible candidates (SPEC.md section 4.7:
+//                   admissibility is decided before F): a candidate is admissible when both
+//                   fragments are valid (polygon.hpp validation_error), each above
+//                   min_fragment_area_fraction of the parent's area and at least
+//                   min_fragment_width_fraction * w wide, and the caller's predicate
+//                   accepts them (the World's `refuse` time-step rule, when chosen). A failing
+//                   line that would cut a sliver is dropped at once by an area filter (counted in
+//                   `slivers`); the others are tried in decreasing F (ties: lower load index, then
+//                   lower mesh index) until the exact split and the predicate accept one, so the
+//                   search returns the most critical admissible plane however many slivers fail
+//                   first.
 //
 // Cost. For n loads and M mesh points the search is O(n * M * n) sign tests (a floating-point
 // filter, the exact predicate only when a sign is uncertain); the mesh is walked on the fly; no
@@ -97,12 +101,14 @@ struct BreakageParams {
   // produce it is not admissible. 2 % of a 60 x 40 mm block is 48 mm^2 (e.g. 60 x 0.8 mm):
   // far below the eighth of a block that the generation limit allows, far above round-off.
   double min_fragment_area_fraction = 0.02;  // 1
+  // A fragment narrower than this fraction of the parent's w (its smallest width across, the
+  // least extent over its edges' normals) is a sliver too: a needle a fraction of a millimetre
+  // thick cannot stay a body of its own under contact overlaps of a millimetre (it is engulfed
+  // by a neighbour). 5 % of w, the shortest admissible cut: 3 mm for a large block, 1.5 mm
+  // for a small one.
+  double min_fragment_width_fraction = 0.05; // 1
   int generation_limit = 3;                  // a particle breaks while generation < limit
   int check_interval = 1;                    // steps between checks
-  // Failing planes tried, in decreasing F, for one whose fragments are admissible; past this
-  // many the particle stays whole until its next check (bounds the cost of a particle that is
-  // overloaded but can only break into slivers or pieces too small for the time step).
-  int max_admissibility_tries = 64;          // planes
 
   bool enabled() const noexcept { return std::isfinite(internal_cohesion); }
 };
@@ -167,7 +173,12 @@ struct FailureSearch {
   double max_failure = -std::numeric_limits<double>::infinity();
   long evaluated = 0;  // candidate lines whose stresses were computed
   long skipped = 0;    // lines skipped as too short, along the boundary, or by the force bound
-  long rejected = 0;   // failing lines refused (degenerate split, sliver, caller's predicate)
+  long slivers = 0;    // failing lines dropped by the sliver filter (not admissible)
+  long admissible_failing = 0;  // failing lines that passed the sliver filter
+  // Of those, the ones refused by the exact split (a degenerate or borderline-sliver part) or
+  // the caller's predicate before `best` was found. best is empty while admissible_failing > 0
+  // only when every one was refused.
+  long rejected = 0;
 };
 
 // The failure check of one particle (SPEC.md section 4.3-4.7). `omega` valid, counter-clockwise;
@@ -176,6 +187,9 @@ struct FailureSearch {
 FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
                                  std::span<const Load> loads, const BreakageParams& p,
                                  const FragmentPredicate& admissible = {});
+
+// Smallest width of a convex polygon: the least extent across the normal of any edge, m.
+double polygon_width(const ConvexPolygon& p);
 
 // Splits a convex counter-clockwise polygon along the infinite line through a and b into
 // (the part left of a -> b, the part right of it); see "Splitting" above. nullopt when a == b,

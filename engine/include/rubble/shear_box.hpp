@@ -40,26 +40,39 @@ struct PackingParams {
   double box_length = 0.6;            // L, m
   double box_height = 0.4;            // H, m
   std::uint64_t seed = 1;             // packing seed
-  double target_porosity = 0.35;      // φ, 1
-  double porosity_tolerance = 0.01;   // vibration stops once φ <= target + tolerance, 1
-  // Preparation controls the density, as is usual in granular DEM: blocks rained in slowly
-  // (a non-physical drag on their velocity) under a raised contact friction build a loose bed
-  // (φ ≈ 0.36-0.39 here), which gentle vibration then compacts to the target. Deposited at
-  // μ_c = 0.3 without drag, a bed of rectangles is already denser (φ ≈ 0.25) than φ = 0.35.
-  double deposition_friction = 1.0;   // μ_c during the whole preparation, 1
+  // How full the box is (SPEC.md section 5, preparation step 1). 0 (the default): the box is
+  // filled as in the experiments, with as many blocks as put the surface of the packing at rest
+  // at the box height H (within one block height), whatever porosity that gives: more blocks
+  // than needed are deposited and vibrated, the excess is struck off the top, and the rest
+  // comes to rest. Otherwise the target porosity φ: n = round((1 − φ) L H t / V_block), vibrated
+  // until φ <= target + tolerance; a target the preparation cannot reach is an error.
+  double target_porosity = 0.0;       // φ, 1 (0: fill to H)
+  double porosity_tolerance = 0.01;   // target mode: |φ − target| allowed at rest, 1
+  // Preparation aids. Blocks are deposited under a drag (terminal speed g / drag) at the
+  // deposition friction. Whatever the aids, the packing then comes to rest at the material's
+  // own friction without drag (the last phase), so no structure stands only because of an aid:
+  // a bed built at a raised friction collapses during preparation, not under the lid.
+  double deposition_friction = 0.3;   // μ_c while depositing and vibrating, 1
   double deposition_damping = 10.0;   // drag rate on particle velocities while depositing, 1/s
   double vibration_amplitude = 0.001; // horizontal wall oscillation amplitude, m
   double vibration_frequency = 10.0;  // Hz
-  double vibration_burst = 0.1;       // s of vibration between porosity measurements
-  double vibration_time_limit = 6.0;  // s of vibration at most
+  double vibration_time = 0.5;        // fill mode: s of vibration (0: none)
+  double vibration_burst = 0.1;       // target mode: s of vibration between porosity measurements
+  double vibration_time_limit = 6.0;  // target mode: s of vibration at most
   double deposition_time_limit = 3.0; // s
-  double settle_time_limit = 2.0;     // s for each settling phase
+  double settle_time_limit = 2.0;     // s for each settling phase, and for coming to rest
   double settle_kinetic_energy = 1.0e-6;  // settled when KE per particle below this, J
+  // At rest: the largest speed of any particle point (|v| + |ω| r, r the circumradius) below
+  // this. 1e-4 m/s moves a block 0.02 mm in 0.2 s, 0.1 % of the small blocks' height.
+  double rest_speed = 1.0e-4;         // m/s
   // Material and time step of the packing simulation (SPEC.md section 7 defaults); the run's
   // own material may differ (material study) and starts from this arrangement.
   EngineParams engine;
 
-  // n = round((1 − φ) L H t / V_block).
+  bool fills_to_height() const noexcept { return target_porosity == 0.0; }
+  // Blocks placed: target mode n = round((1 − φ) L H t / V_block); fill mode enough for a
+  // surface at H + 2 h at φ = 0.15 (denser than any random packing of these blocks), of which
+  // the excess is struck off.
   int block_count() const;
 };
 
@@ -82,7 +95,15 @@ struct Packing {
   double deposition_time = 0.0;      // s simulated
   double vibration_time = 0.0;       // s simulated
   double settle_time = 0.0;          // s simulated
-  bool reached_target = false;       // |φ − target| <= tolerance at the end
+  double rest_time = 0.0;            // s simulated coming to rest at the material's friction
+  double rest_speed = 0.0;           // largest particle speed at the end, m/s
+  // Releases from the stored form (no tangential springs) until one moved no block: how many,
+  // and the largest displacement in the last one, m.
+  std::uint64_t rest_releases = 0;
+  double rest_drift = 0.0;
+  std::uint64_t blocks_placed = 0;   // blocks deposited
+  std::uint64_t blocks_removed = 0;  // fill mode: struck off the top
+  bool reached_target = false;       // at rest, and (target mode) |φ − target| <= tolerance
   std::uint64_t steps = 0;
   std::uint64_t particle_steps = 0;
 };
@@ -98,6 +119,9 @@ struct PorosityMeasurement {
 };
 PorosityMeasurement measure_porosity(const PrismWorld& world, double box_length, double thickness,
                                      double bin_width);
+// The same of a set of prisms of one thickness.
+PorosityMeasurement measure_porosity(const std::vector<ConvexPolygon>& shapes, double box_length,
+                                     double thickness, double bin_width);
 
 // Called during long phases; returns false to cancel (the phase throws Error(cancelled)).
 struct Progress {
@@ -127,6 +151,9 @@ struct Fidelity {
   double mesh_spacing = 1.0 / 20.0;     // boundary mesh spacing of the check, fraction of w
   double sample_interval = 1.0e-3;      // δ interval of one sample, m
   double max_shear_displacement = 0.4;  // δ_max, m
+  // What a fragment too small for Δt gets: "adaptive", "mass_scaling" or "refuse"
+  // (FragmentTimeStep, rubble/world.hpp).
+  std::string fragment_time_step = "mass_scaling";
 };
 void validate(const Fidelity& f);
 
@@ -148,7 +175,7 @@ struct ShearRunParams {
   double lid_mass = 1.0;                // kg
   double lid_thickness = 0.02;          // m (y extent of the plate)
   double analysis_window = default_analysis_window;  // δ_w, m
-  double consolidation_ramp_time = 0.1;   // s over which N grows from the lid's weight to P L t
+  double consolidation_ramp_time = 0.4;   // s over which N grows from the lid's weight to P L t (quasi-static: README)
   double consolidation_time_limit = 2.0;  // s after the ramp
   double consolidation_min_time = 0.05;   // s
   double lid_rest_velocity = 1.0e-4;      // consolidated once |v_lid| below this, m/s
@@ -212,12 +239,14 @@ struct ShearRunSummary {
   double dilation = 0.0;             // lid height at δ_max minus at δ = 0, m
   double time_step = 0.0;            // Δt used, s
   double critical_time_step = 0.0;   // at the start of shearing, s
+  double release_time = 0.0;         // s simulated coming to rest at the run's material
   double consolidation_time = 0.0;   // s simulated
   double shear_start_time = 0.0;     // simulated time at which shearing starts, s
   std::uint64_t steps = 0;           // consolidation + shearing
   std::uint64_t particle_steps = 0;
   EngineCounters engine;             // work counters of the run
-  BreakageCounters breakage;
+  BreakageCounters breakage;         // also the fragment time-step rule's record
+  std::string fragment_time_step;    // the rule used (Fidelity::fragment_time_step)
   // What the scene required, so that tests can check the engine did nothing more: the
   // geometric mode's dimension (2: prisms, whose contacts are polygon clippings), the lids
   // (0 without confinement), and the snapshot work (0 when snapshots are off).

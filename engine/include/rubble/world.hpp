@@ -112,6 +112,22 @@ struct BreakageEvent {
   int contact_boundary = -1;          // or the boundary index, when the contact is with a boundary
 };
 
+// What a fragment whose own critical step is below the current Δt gets (SPEC.md section 2: the
+// time step is a numerical matter and never decides whether a particle breaks).
+//   adaptive      Δt becomes time_step_safety x the fragment's critical step (exact; every later
+//                 step is that small)
+//   mass_scaling  the fragment's inertia (mass and moment of inertia) is raised by the factor
+//                 that makes its critical step Δt / time_step_safety; its weight stays that of
+//                 its true mass, and it keeps its velocity, so the momentum of the split grows by
+//                 (added mass) x (fragment velocity): the quasi-static approximation, the added
+//                 mass recorded
+//   refuse        the plane is not admissible (the rule before «7»); the search moves on to the
+//                 next admissible plane and the refusals are counted: an explicit choice only
+enum class FragmentTimeStep : std::uint8_t { adaptive, mass_scaling, refuse };
+const char* fragment_time_step_name(FragmentTimeStep f) noexcept;
+// Throws Error(invalid_input) naming `field`, the value and the allowed names.
+FragmentTimeStep parse_fragment_time_step(const std::string& name, const std::string& field);
+
 struct BreakageCounters {
   std::uint64_t passes = 0;             // steps on which the check ran
   std::uint64_t particle_checks = 0;    // particles searched for a failure plane
@@ -119,9 +135,17 @@ struct BreakageCounters {
   std::uint64_t skipped_few_contacts = 0;   // particles with fewer than two contacts
   std::uint64_t skipped_generation = 0;     // particles at the generation limit
   std::uint64_t splits = 0;
-  std::uint64_t refused_planes = 0;     // failing planes refused (sliver, degenerate, time step)
+  std::uint64_t sliver_planes = 0;      // failing lines that would cut a sliver (not admissible)
+  std::uint64_t refused_planes = 0;     // admissible failing planes refused (degenerate exact
+                                        // split, or the `refuse` time-step rule)
   std::uint64_t refused_time_step = 0;  // of those, for the time-step limit of a fragment
-  std::uint64_t refused_failures = 0;   // particles that failed but had no admissible plane
+  std::uint64_t refused_failures = 0;   // particles that failed but whose every admissible
+                                        // plane was refused: fragments not made
+  // Fragment time step (FragmentTimeStep).
+  std::uint64_t time_step_reductions = 0;   // adaptive: times Δt was lowered for a fragment
+  std::uint64_t mass_scaled_fragments = 0;  // mass_scaling: fragments whose inertia was raised
+  double added_mass = 0.0;                  // mass_scaling: inertia added, summed, kg
+  double smallest_time_step = 0.0;          // smallest Δt used so far, s (0 before the first step)
 };
 
 // Work counters: what the engine did, so that tests can check it did no unneeded work.
@@ -177,9 +201,12 @@ class World {
   bool split_particle(std::uint32_t i, const Vec& a, const Vec& b);
   const std::vector<BreakageEvent<Mode>>& breakage_events() const noexcept { return events_; }
   const BreakageCounters& breakage_counters() const noexcept { return breakage_counters_; }
-  // Critical time step of a fragment of this shape and thickness (the formula of
-  // critical_time_step()).
+  // Critical time step of a fragment of this shape and thickness at the material's density
+  // (the formula of critical_time_step()).
   double critical_time_step_of(const Shape& shape, double thickness) const;
+  // What a fragment too small for the current Δt gets (default adaptive).
+  void set_fragment_time_step(FragmentTimeStep policy) noexcept { fragment_time_step_ = policy; }
+  FragmentTimeStep fragment_time_step() const noexcept { return fragment_time_step_; }
 
   // --- stepping -------------------------------------------------------------------------------
   // Checks the time step against the critical one and computes the initial forces; called by
@@ -190,9 +217,11 @@ class World {
 
   // Critical time step of the stiffest possible mode (a particle pressed by full-face contacts
   // with rigid walls on two opposite faces, smallest mass): dt_crit = 2 / omega
-  // (sqrt(1 + zeta^2) - zeta), omega^2 = 2 k_max / m, k_max = E * (longest edge * t) / l.
-  // Infinity without particles.
+  // (sqrt(1 + zeta^2) - zeta), omega^2 = 2 k_max / m, k_max = E * (longest edge * t) / l, m the
+  // particle's inertial mass (raised for mass-scaled fragments). Infinity without particles.
   double critical_time_step() const;
+  // The current Δt, s: params().time_step, lowered by the adaptive fragment rule.
+  double time_step() const noexcept { return params_.time_step; }
 
   // --- state ----------------------------------------------------------------------------------
   const EngineParams& params() const noexcept { return params_; }
@@ -225,7 +254,9 @@ class World {
   double kinetic_energy() const;           // J, particles (translation and rotation)
   double potential_energy() const;         // J, particles in gravity, relative to y = 0
   Vec linear_momentum() const;             // kg m/s
-  double total_mass() const;               // kg
+  double total_mass() const;               // kg, inertial (includes mass-scaling's added mass)
+  // Weight of particle i over its inertial mass' weight: 1, below 1 for a mass-scaled fragment.
+  double gravity_scale(std::uint32_t i) const { return gravity_scale_.at(i); }
   double max_overlap_depth() const noexcept { return max_depth_; }  // V / A_c of the last step, m
   int active_contacts() const noexcept { return active_contacts_; }
   // FNV-1a of the bit patterns of every particle's pose and velocity and the lid states.
@@ -235,6 +266,9 @@ class World {
 
  private:
   void check_time_step() const;
+  double critical_time_step_of_particle(std::uint32_t i) const;
+  // The fragment time-step rule for a fragment just made at index i (adaptive or mass_scaling).
+  void fit_fragment_to_time_step(std::uint32_t i);
   void breakage_pass();
   bool apply_split(std::uint32_t i, const Shape& keep, const Shape& append, const Vec& a, const Vec& b);
   void grow_particle_arrays(double thickness);
@@ -267,6 +301,7 @@ class World {
   std::vector<Vec> force_;
   std::vector<typename Mode::Torque> torque_;
   std::vector<double> mass_, inv_mass_;
+  std::vector<double> gravity_scale_;  // true mass / inertial mass (1 unless mass-scaled)
   std::vector<typename Mode::Inertia> inertia_, inv_inertia_;
   std::vector<double> thickness_, length_scale_, radius_;
   std::vector<Shape> body_shape_, world_shape_;
@@ -294,6 +329,7 @@ class World {
 
   BreakageParams breakage_;
   BreakageCounters breakage_counters_;
+  FragmentTimeStep fragment_time_step_ = FragmentTimeStep::adaptive;
   std::vector<BreakageEvent<Mode>> events_;
   double shear_displacement_ = 0.0;
   // Per-particle incidence of active contacts (pair indices, in pair order), for the check.
