@@ -179,19 +179,26 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
     s->set_box_length(c.box_length);
     s->set_pressure(c.pressure);
     s->set_cohesion(c.cohesion);
-    std::vector<double> sf, mf, msr, mss, be;
+    std::vector<double> sf, mf, msr, mss, be, before, during;
     for (const auto& [id, r] : c.results) {
       sf.push_back(r.window().mean_shear_force());
       mf.push_back(r.window().max_shear_force());
       msr.push_back(r.window().mean_shear_resistance());
       mss.push_back(r.window().max_shear_strength());
       be.push_back(static_cast<double>(r.breakage_events()));
+      // Results stored before the split existed may not have it (their n is smaller).
+      if (r.has_breakage_events_before_shearing() && r.has_breakage_events_during_shearing()) {
+        before.push_back(static_cast<double>(r.breakage_events_before_shearing()));
+        during.push_back(static_cast<double>(r.breakage_events_during_shearing()));
+      }
     }
     set_statistic(s->mutable_mean_shear_force(), sf);
     set_statistic(s->mutable_max_shear_force(), mf);
     set_statistic(s->mutable_mean_shear_resistance(), msr);
     set_statistic(s->mutable_max_shear_strength(), mss);
     set_statistic(s->mutable_breakage_events(), be);
+    set_statistic(s->mutable_breakage_events_before_shearing(), before);
+    set_statistic(s->mutable_breakage_events_during_shearing(), during);
     s->set_succeeded(static_cast<int>(c.results.size()));
   }
 

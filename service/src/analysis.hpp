@@ -8,7 +8,9 @@
 
 namespace rubble::service {
 
-// Configurations in campaign order. Fit groups:
+// Configurations in campaign order, each with mean and sample sd over its runs of S̄, Sᵐ, τ̄_R,
+// τ_Rᵐ, the breakage events and (over the runs whose result has them) the events before and
+// during shearing. Fit groups:
 // "Group" below means configurations whatever set of the campaign they come from (the set
 // names only label the fit): SPEC.md §8's L = 0.6 m points come from two sets.
 //   Mohr-Coulomb:     configurations whose parameters differ only in loading.pressure;

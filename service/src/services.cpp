@@ -305,8 +305,10 @@ Status WorkerServiceImpl::Complete(grpc::ServerContext* ctx, grpc::ServerReader<
       throw ServiceError(StatusCode::RESOURCE_EXHAUSTED,
                          fmt::format("header.result.artifact_size = {} bytes is more than the upload limit of {} bytes",
                                      declared_size, c_.max_upload_bytes));
-    // Stale leases are turned away before any byte is stored.
-    c_.store.check_lease(header.run_id(), header.lease_id());
+    // Stale leases and results whose numbers do not add up are turned away before any byte is
+    // stored.
+    const Store::LeaseHolder holder = c_.store.check_lease(header.run_id(), header.lease_id());
+    check_result(result, holder.kind);
     if (!is_hex_id(header.run_id())) invalid("header.run_id is not a run id");
 
     static std::atomic<std::uint64_t> upload_counter{0};

@@ -8,12 +8,14 @@
 #include <cerrno>
 #include <cstring>
 #include <random>
+#include <stdexcept>
 #include <system_error>
 
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 #include "db.hpp"
+#include "rubble/h5io.hpp"
 #include "status.hpp"
 
 namespace rubble::service {
@@ -329,7 +331,10 @@ Store::~Store() {
 }
 
 // Schema migrations, one step per version: user_version N -> N + 1 inside one transaction.
-// A future v2 adds `case 1:` with its ALTER TABLEs.
+//   0 -> 1  the schema (kSchemaV1)
+//   1 -> 2  results (result_pb, a RunResult) of succeeded shear runs stored without
+//           breakage_events_before/during_shearing get them from their HDF5 file's /summary,
+//           where the file has them (fill_breakage_split)
 void Store::migrate() {
   const std::int64_t version = db_->pragma_int("user_version");
   if (version > kSchemaVersion) {
@@ -344,6 +349,9 @@ void Store::migrate() {
       case 0:
         db_->exec(kSchemaV1);
         break;
+      case 1:
+        fill_breakage_split();
+        break;
       default:
         throw ServiceError(StatusCode::INTERNAL, fmt::format("no migration from schema version {}", v));
     }
@@ -351,6 +359,89 @@ void Store::migrate() {
     t.commit();
     spdlog::info("database schema migrated from version {} to {}", v, v + 1);
   }
+}
+
+// v1 -> v2. A result stored before the split existed has breakage_events but not the events
+// before and during shearing. The run's HDF5 file holds them in /summary when the engine that
+// wrote it knew them (the engine version did not change with the split, so such files exist);
+// then they go into the result, checked like a worker's (the file's breakage_events must equal
+// the result's). Otherwise the fields stay unset: the result's split is unknown, and the
+// analysis leaves the run out of those two statistics.
+void Store::fill_breakage_split() {
+  struct Stored {
+    std::string id, result_pb, artifact_path;
+  };
+  std::vector<Stored> stored;
+  {
+    auto q = db_->query(
+        "SELECT id, result_pb, COALESCE(artifact_path, '') FROM runs WHERE kind = ?1 AND state = ?2 AND "
+        "result_pb IS NOT NULL",
+        kShear, kSucceeded);
+    while (q.step()) stored.push_back({q.text(0), q.blob(1), q.text(2)});
+  }
+  if (stored.empty()) return;  // a new database, or nothing succeeded yet
+  std::size_t filled = 0, had = 0;
+  std::vector<std::string> unknown;
+  for (const Stored& s : stored) {
+    v1::RunResult r;
+    if (!r.ParseFromString(s.result_pb)) {
+      unknown.push_back(fmt::format("{}: the stored result does not parse", s.id));
+      continue;
+    }
+    if (r.has_breakage_events_before_shearing() && r.has_breakage_events_during_shearing()) {
+      ++had;
+      continue;
+    }
+    try {
+      if (s.artifact_path.empty()) throw std::runtime_error("no artifact");
+      const StoredRunSummary file = read_run_summary((options_.data_dir / s.artifact_path).string());
+      const ShearRunSummary& f = file.summary;
+      if (f.breakage_events != r.breakage_events())
+        throw std::runtime_error(fmt::format("its file has breakage_events = {}, the result {}", f.breakage_events,
+                                             r.breakage_events()));
+      r.set_breakage_events_before_shearing(f.breakage_events_before_shearing);
+      r.set_breakage_events_during_shearing(f.breakage_events_during_shearing);
+      check_result(r, v1::JOB_KIND_SHEAR);
+    } catch (const std::exception& e) {
+      unknown.push_back(fmt::format("{}: {}", s.id, e.what()));
+      continue;
+    }
+    db_->query("UPDATE runs SET result_pb = ?2 WHERE id = ?1", s.id, Blob{r.SerializeAsString()}).run();
+    ++filled;
+  }
+  spdlog::info("schema 1 -> 2: breakage events before and during shearing of {} succeeded shear runs: {} read "
+               "from their HDF5 files, {} already in the result, {} unknown",
+               stored.size(), filled, had, unknown.size());
+  for (std::size_t k = 0; k < unknown.size() && k < 5; ++k)
+    spdlog::info("  unknown: run {:.300}", unknown[k]);
+  if (unknown.size() > 5) spdlog::info("  ... and {} more", unknown.size() - 5);
+}
+
+void check_result(const v1::RunResult& r, v1::JobKind kind) {
+  const bool before = r.has_breakage_events_before_shearing();
+  const bool during = r.has_breakage_events_during_shearing();
+  if (kind == v1::JOB_KIND_SHEAR && !(before && during)) {
+    throw ServiceError(StatusCode::INVALID_ARGUMENT,
+                       fmt::format("header.result.{} is unset: a shear run's result must give the breakage events "
+                                   "before and during shearing (breakage_events_before_shearing + "
+                                   "breakage_events_during_shearing = breakage_events = {} events); is the worker "
+                                   "older than the server? nothing stored",
+                                   before ? "breakage_events_during_shearing" : "breakage_events_before_shearing",
+                                   r.breakage_events()));
+  }
+  if (!before && !during) return;
+  if (before != during)
+    throw ServiceError(StatusCode::INVALID_ARGUMENT,
+                       fmt::format("header.result.{} is set but {} is not: give both or neither; nothing stored",
+                                   before ? "breakage_events_before_shearing" : "breakage_events_during_shearing",
+                                   before ? "breakage_events_during_shearing" : "breakage_events_before_shearing"));
+  const std::uint64_t b = r.breakage_events_before_shearing(), d = r.breakage_events_during_shearing();
+  if (b > r.breakage_events() || d != r.breakage_events() - b)
+    throw ServiceError(StatusCode::INVALID_ARGUMENT,
+                       fmt::format("header.result.breakage_events_before_shearing = {} events + "
+                                   "breakage_events_during_shearing = {} events do not add up to breakage_events = {} "
+                                   "events; nothing stored",
+                                   b, d, r.breakage_events()));
 }
 
 // ---- campaigns --------------------------------------------------------------------------------
@@ -889,9 +980,10 @@ ArtifactInfo Store::packing_for_lease(const std::string& lease_id, const std::st
   return ArtifactInfo{options_.data_dir / q.text(1), static_cast<std::uint64_t>(q.i64(2)), q.text(3)};
 }
 
-std::string Store::check_lease(const std::string& run_id, const std::string& lease_id) {
+Store::LeaseHolder Store::check_lease(const std::string& run_id, const std::string& lease_id) {
   std::lock_guard lock(mutex_);
-  return require_lease(*db_, run_id, lease_id).worker;
+  const LeaseRow row = require_lease(*db_, run_id, lease_id);
+  return LeaseHolder{row.worker, static_cast<v1::JobKind>(row.kind)};
 }
 
 void Store::complete(const std::string& run_id, const std::string& lease_id, v1::RunResult result,
@@ -907,6 +999,7 @@ void Store::complete(const std::string& run_id, const std::string& lease_id, v1:
   LeaseRow row;
   try {
     row = require_lease(*db_, run_id, lease_id);
+    check_result(result, static_cast<v1::JobKind>(row.kind));
     if (result.worker().empty()) result.set_worker(row.worker);
     db_->query(
            "UPDATE runs SET state = ?2, result_pb = ?3, artifact_path = ?4, artifact_size = ?5, "

@@ -20,7 +20,15 @@ namespace rubble::service {
 
 class Db;
 
-inline constexpr int kSchemaVersion = 1;
+// 1: the schema; 2: shear results carry breakage_events_before/during_shearing where known
+// (the v1 -> v2 step fills them in from the stored HDF5 files; see Store::migrate).
+inline constexpr int kSchemaVersion = 2;
+
+// The numbers of a RunResult the server checks before it accepts the upload behind it:
+// a shear run's result must split breakage_events into the events before and during shearing
+// (both set, summing to breakage_events); a packing's may leave them unset, and when it sets
+// them the sum must hold too. ServiceError(INVALID_ARGUMENT) naming the fields and values.
+void check_result(const v1::RunResult& result, v1::JobKind kind);
 
 // ---- submission (prepared and validated by submission.cpp, stored here in one transaction) --
 
@@ -150,8 +158,12 @@ class Store {
   HeartbeatOutcome heartbeat(const std::string& run_id, const std::string& lease_id,
                              const v1::Progress* progress);
   ArtifactInfo packing_for_lease(const std::string& lease_id, const std::string& packing_id);
-  // The worker's name for a current lease (ABORTED when stale), before an upload starts.
-  std::string check_lease(const std::string& run_id, const std::string& lease_id);
+  // Who holds a current lease (ABORTED when stale), before an upload starts.
+  struct LeaseHolder {
+    std::string worker;
+    v1::JobKind kind = v1::JOB_KIND_UNSPECIFIED;
+  };
+  LeaseHolder check_lease(const std::string& run_id, const std::string& lease_id);
   // Records the result and `uploaded` (stored by store_upload: verified, durable) in one
   // transaction with the lease check. Stale lease: the file is deleted and
   // ServiceError(ABORTED) thrown.
@@ -176,6 +188,7 @@ class Store {
                              const std::string& error, std::int64_t now);
   void cancel_locked(const std::string& run_id, std::int64_t now);
   void migrate();
+  void fill_breakage_split();  // schema v1 -> v2
 
   StoreOptions options_;
   std::mutex mutex_;

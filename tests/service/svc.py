@@ -233,6 +233,8 @@ PHI_DEG = 30.0                # degrees
 MAX_FACTOR = 1.25             # max_shear_strength = factor x mean_shear_resistance
 STRENGTH_B_FRACTION = 0.5     # strength effect: b = fraction x a
 STRENGTH_C0 = 5.0e5           # Pa
+BREAKAGE_BEFORE = 2           # events before shearing of a run with breakage (finite c) ...
+BREAKAGE_DURING = 5           # ... and during shearing
 
 
 def fake_result(job, artifact):
@@ -255,7 +257,9 @@ def fake_result(job, artifact):
         r.window.max_shear_strength = MAX_FACTOR * tau
         r.window.mean_shear_force = tau * L * t
         r.window.max_shear_force = MAX_FACTOR * tau * L * t
-        r.breakage_events = 0 if isinstance(c, str) else 7
+        r.breakage_events = 0 if isinstance(c, str) else BREAKAGE_BEFORE + BREAKAGE_DURING
+        r.breakage_events_before_shearing = 0 if isinstance(c, str) else BREAKAGE_BEFORE
+        r.breakage_events_during_shearing = r.breakage_events - r.breakage_events_before_shearing
     else:
         r.porosity = 0.35
         r.reached_target_porosity = True

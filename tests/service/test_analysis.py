@@ -46,7 +46,13 @@ def test_fits_recover_parameters(tmp, servers):
     assert abs(x.mean_shear_resistance.mean - (svc.C_R + 2000 * tan)) < 1e-9
     assert abs(x.max_shear_strength.mean - svc.MAX_FACTOR * (svc.C_R + 2000 * tan)) < 1e-9
     assert x.box_length == 0.6 and by_name["mc/long/P3000"].box_length == 1.2
-    assert by_name["strength/c100000"].breakage_events.mean == 7
+    broken = by_name["strength/c100000"]
+    assert broken.breakage_events.mean == svc.BREAKAGE_BEFORE + svc.BREAKAGE_DURING
+    for stat, value in ((broken.breakage_events_before_shearing, svc.BREAKAGE_BEFORE),
+                        (broken.breakage_events_during_shearing, svc.BREAKAGE_DURING)):
+        assert stat.n == 2 and stat.mean == value and stat.sd == 0, stat
+    intact = by_name["strength/cinf"]
+    assert intact.breakage_events_before_shearing.n == 2 and intact.breakage_events_before_shearing.mean == 0
 
     mc = {(f.key, f.quantity): f for f in a.mohr_coulomb}
     for f in a.mohr_coulomb:

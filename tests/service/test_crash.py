@@ -116,6 +116,88 @@ def test_sigterm_and_single_server(tmp, servers):
     assert len(s.campaigns.ListCampaigns(svc.pb.ListCampaignsRequest()).campaigns) == 1
 
 
+def downgrade_to_v1(data_dir, keep=()):
+    """Makes the data directory look like a schema-1 database: shear results without the events
+    before and during shearing (except the runs in `keep`), user_version 1. Returns the run ids
+    whose split was taken out."""
+    import sqlite3
+    pb = svc.pb
+    db = sqlite3.connect(os.path.join(data_dir, "rubble.sqlite3"))
+    stripped = []
+    try:
+        rows = db.execute("SELECT id, result_pb FROM runs WHERE kind = ? AND state = ? AND result_pb IS NOT NULL",
+                          (pb.JOB_KIND_SHEAR, pb.RUN_STATE_SUCCEEDED)).fetchall()
+        for rid, blob in rows:
+            if rid in keep:
+                continue
+            r = pb.RunResult.FromString(blob)
+            r.ClearField("breakage_events_before_shearing")
+            r.ClearField("breakage_events_during_shearing")
+            db.execute("UPDATE runs SET result_pb = ? WHERE id = ?", (r.SerializeToString(), rid))
+            stripped.append(rid)
+        db.execute("PRAGMA user_version = 1")
+        db.commit()
+    finally:
+        db.close()
+    return stripped
+
+
+def user_version(data_dir):
+    import sqlite3
+    db = sqlite3.connect(os.path.join(data_dir, "rubble.sqlite3"))
+    try:
+        return db.execute("PRAGMA user_version").fetchone()[0]
+    finally:
+        db.close()
+
+
+def test_schema_migration(tmp, servers):
+    """A schema-1 database (results without the breakage split) is migrated to 2 at start: a run
+    whose file cannot give the split (these fake artifacts are not HDF5) keeps it unset, and the
+    analysis leaves it out of those two statistics only. A database newer than the server is
+    refused. (The split read back from real HDF5 files: tests/e2e/test_report.py.)"""
+    pb = svc.pb
+    s = new_server(tmp, servers)
+    spec = pb.CampaignSpec(name="migrate", packing_seeds=[1, 2, 3])
+    svc.configuration(spec, "broken", pressure=5000.0, cohesion=1e5)
+    c = submit(s, spec).campaign
+    FakeWorker(s).drain(timeout=60)
+    shear = svc.all_runs(s, c.id, kind=pb.JOB_KIND_SHEAR)
+    assert len(shear) == 3 and all(r.result.HasField("breakage_events_before_shearing") for r in shear)
+    assert s.stop() == 0
+    assert user_version(s.data_dir) == 2
+    kept = shear[0].id
+    stripped = downgrade_to_v1(s.data_dir, keep={kept})
+    assert len(stripped) == 2
+
+    s.start()
+    assert user_version(s.data_dir) == 2
+    assert "schema 1 -> 2" in s.stderr() and "2 unknown" in s.stderr(), s.stderr()
+    for r in svc.all_runs(s, c.id, kind=pb.JOB_KIND_SHEAR):
+        assert r.result.HasField("breakage_events_before_shearing") == (r.id == kept), r
+        assert r.result.HasField("breakage_events_during_shearing") == (r.id == kept), r
+        assert r.result.breakage_events == svc.BREAKAGE_BEFORE + svc.BREAKAGE_DURING
+    a = s.campaigns.GetAnalysis(pb.GetAnalysisRequest(id=c.id), metadata=s.client_md())
+    x = a.configurations[0]
+    assert x.succeeded == 3 and x.breakage_events.n == 3, x
+    assert x.breakage_events_before_shearing.n == 1 and x.breakage_events_before_shearing.mean == svc.BREAKAGE_BEFORE
+    assert x.breakage_events_during_shearing.n == 1 and x.breakage_events_during_shearing.mean == svc.BREAKAGE_DURING
+    # Started again: nothing more to migrate.
+    assert s.stop() == 0
+    s.start()
+    assert "schema 1 -> 2" not in s.stderr(), s.stderr()
+    assert s.stop() == 0
+
+    import sqlite3
+    db = sqlite3.connect(os.path.join(s.data_dir, "rubble.sqlite3"))
+    db.execute("PRAGMA user_version = 3")
+    db.commit()
+    db.close()
+    p = subprocess.run([svc.ARGS.server, "--listen", "127.0.0.1:0", "--data-dir", s.data_dir], capture_output=True,
+                       text=True, timeout=20)
+    assert p.returncode == 1 and "database schema version 3 is newer than this server's (2)" in p.stderr, p.stderr
+
+
 if __name__ == "__main__":
     svc.parse_args()
     sys.exit(svc.run_tests(globals()))

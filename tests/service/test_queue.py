@@ -267,10 +267,12 @@ def test_uploads_checked(tmp, servers):
     good = svc.fake_result(l.job, data)
     art = os.path.join(s.data_dir, "artifacts")
 
-    def bad(code, result, payload, contains=(), chunk=64 * 1024):
-        expect_error(code, w.complete, l, data=payload, result=result, chunk=chunk, contains=contains)
-        assert os.listdir(art) == [], os.listdir(art)
-        assert svc.get_run(s, l.job.run_id).state == pb.RUN_STATE_RUNNING
+    def bad(code, result, payload, contains=(), chunk=64 * 1024, lease=None):
+        lease = lease or l
+        stored = sorted(os.listdir(art))
+        expect_error(code, w.complete, lease, data=payload, result=result, chunk=chunk, contains=contains)
+        assert sorted(os.listdir(art)) == stored, os.listdir(art)
+        assert svc.get_run(s, lease.job.run_id).state == pb.RUN_STATE_RUNNING
 
     wrong_sha = pb.RunResult()
     wrong_sha.CopyFrom(good)
@@ -296,6 +298,14 @@ def test_uploads_checked(tmp, servers):
     expect_error(grpc.StatusCode.INVALID_ARGUMENT, s.workers.Complete, iter([hdr, hdr]), metadata=s.worker_md(),
                  contains="second header")
     assert os.listdir(art) == []
+    # A packing need not split its breakage events, but a split it gives must add up.
+    assert l.job.kind == pb.JOB_KIND_PACKING
+    split = pb.RunResult()
+    split.CopyFrom(good)
+    split.breakage_events_before_shearing = 1
+    split.breakage_events_during_shearing = 0
+    bad(grpc.StatusCode.INVALID_ARGUMENT, split, data, ("breakage_events_before_shearing = 1 events",
+                                                        "breakage_events = 0 events"))
     # Now the right upload, in 1 MiB chunks, of a file bigger than one chunk.
     blob = os.urandom(2_500_000)
     assert w.complete(l, data=blob, chunk=1 << 20).accepted
@@ -303,8 +313,31 @@ def test_uploads_checked(tmp, servers):
     assert got == blob and len(chunks) == 3 and all(len(c.data) <= (1 << 20) for c in chunks)
     assert [c.offset for c in chunks] == [0, 1 << 20, 2 << 20] and chunks[0].total_size == len(blob)
     assert chunks[0].sha256 == hashlib.sha256(blob).hexdigest()
-    # Empty artifacts are allowed (one empty chunk comes back).
+    # A shear run's result splits breakage_events into the events before and during shearing:
+    # both given, adding up; a worker that sends anything else is refused before any byte is kept.
     l2 = w.lease()
+    assert l2.job.kind == pb.JOB_KIND_SHEAR
+    w.download_packing(l2)
+    shear = svc.fake_result(l2.job, b"")
+    shear.breakage_events = 7
+    for before, during, contains in ((None, None, ("breakage_events_before_shearing is unset", "= 7 events")),
+                                     (3, None, "breakage_events_during_shearing is unset"),
+                                     (None, 7, "breakage_events_before_shearing is unset"),
+                                     (3, 5, ("breakage_events_before_shearing = 3 events",
+                                             "breakage_events_during_shearing = 5 events",
+                                             "breakage_events = 7 events")),
+                                     (8, 0, "do not add up"),
+                                     (2 ** 64 - 1, 8, "do not add up")):
+        r = pb.RunResult()
+        r.CopyFrom(shear)
+        r.ClearField("breakage_events_before_shearing")
+        r.ClearField("breakage_events_during_shearing")
+        if before is not None:
+            r.breakage_events_before_shearing = before
+        if during is not None:
+            r.breakage_events_during_shearing = during
+        bad(grpc.StatusCode.INVALID_ARGUMENT, r, b"", contains, lease=l2)
+    # Empty artifacts are allowed (one empty chunk comes back).
     assert w.complete(l2, data=b"").accepted
     got, chunks = svc.download_artifact(s, l2.job.run_id)
     assert got == b"" and len(chunks) == 1 and chunks[0].sha256 == hashlib.sha256(b"").hexdigest()

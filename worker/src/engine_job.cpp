@@ -96,6 +96,8 @@ JobOutput run_shear_job(const std::string& parameters_json, const std::string& p
   v1::RunResult& r = out.result;
   fill_window(*r.mutable_window(), s.window);
   r.set_breakage_events(s.breakage_events);
+  r.set_breakage_events_before_shearing(s.breakage_events_before_shearing);
+  r.set_breakage_events_during_shearing(s.breakage_events_during_shearing);
   r.set_initial_particles(s.initial_particles);
   r.set_final_particles(s.final_particles);
   r.set_porosity(s.porosity);

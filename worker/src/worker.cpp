@@ -60,8 +60,9 @@ std::string finish_line(const v1::Job& job, const v1::RunResult& r) {
   if (job.kind() == v1::JOB_KIND_PACKING)
     return fmt::format("{} blocks, porosity {:.4f}{}", r.final_particles(), r.porosity(),
                        r.reached_target_porosity() ? "" : " (target not reached)");
-  return fmt::format("S̄ = {:.3f} N, τ̄_R = {:.1f} Pa, {} breakage events", r.window().mean_shear_force(),
-                     r.window().mean_shear_resistance(), r.breakage_events());
+  return fmt::format("S̄ = {:.3f} N, τ̄_R = {:.1f} Pa, {} breakage events ({} before shearing, {} during)",
+                     r.window().mean_shear_force(), r.window().mean_shear_resistance(), r.breakage_events(),
+                     r.breakage_events_before_shearing(), r.breakage_events_during_shearing());
 }
 
 }  // namespace
