@@ -112,6 +112,67 @@ class Figures:
             fig.tight_layout()
             self.save(fig, f"shear_force_records_{file_stem(size)}")
 
+    # ---- cumulative breakage against δ --------------------------------------------------------
+    def cumulative_breakage(self):
+        rows = read(self.dir, "cumulative_breakage.csv")
+        if not rows:
+            note("no cumulative breakage (no configuration with breakage succeeded, none fetched, or --no-records): "
+                 "cumulative_breakage_* skipped")
+            return
+        for (group, size), grows in by(rows, "group", "size").items():
+            panels = by(grows, "pressure_Pa")
+            order = sorted(panels, key=float)
+            fig, axes = self.plt.subplots(1, len(order), figsize=(max(7.5, 5.2 * len(order)), 4.6), sharey=True,
+                                         squeeze=False)
+            fig.suptitle(f"{group}, {size} blocks: cumulative breakage events against δ\n"
+                         "(mean over packings ± sd; markers at δ = 0: the events before shearing)")
+            for ax, pressure in zip(axes[0], order):
+                prow = panels[pressure]
+                lengths = {r["box_length_m"] for r in prow}
+                title = f"P = {float(pressure) / 1e3:g} kPa"
+                if len(lengths) == 1:
+                    title += f", L = {float(next(iter(lengths))):g} m"
+                ax.set_title(title)
+                # A curve is labelled by what varies between the curves of its panel (L, c); a lone
+                # curve by its c; curves that differ in neither (the material set's cases) by their
+                # configuration's name without the set's.
+                curves = by(prow, "configuration")
+                varying = [f for f in ("box_length_m", "cohesion_Pa") if len({r[f] for r in prow}) > 1]
+                if len(curves) == 1:
+                    varying = ["cohesion_Pa"]
+                for k, (name, crow) in enumerate(curves.items()):
+                    color = f"C{k % 10}"
+                    parts = []
+                    if "box_length_m" in varying:
+                        parts.append(f"L = {float(crow[0]['box_length_m']):g} m")
+                    if "cohesion_Pa" in varying:
+                        parts.append(f"c = {float(crow[0]['cohesion_Pa']) / 1e3:g} kPa")
+                    label = ", ".join(parts) if parts else (name[len(group) + 1:] if name.startswith(group + "/")
+                                                            else name)
+                    xs = [float(r["shear_displacement_m"]) for r in crow]
+                    ms = [float(r["breakage_count_mean"]) for r in crow]
+                    sds = [float(r["breakage_count_sd"]) for r in crow]
+                    runs = max(int(r["runs"]) for r in crow)
+                    ax.plot(xs, ms, "-", color=color, lw=1.3, label=f"{label} (n = {runs})")
+                    ax.fill_between(xs, [m - e for m, e in zip(ms, sds)], [m + e for m, e in zip(ms, sds)],
+                                    color=color, alpha=0.15, lw=0)
+                    for r in crow:
+                        if r["sample"] == "0":
+                            ax.errorbar([0.0], [float(r["breakage_count_mean"])], yerr=[float(r["breakage_count_sd"])],
+                                        fmt="o", color=color, ms=5, capsize=3, clip_on=False, zorder=3)
+                ax.plot([], [], "o", color="0.4", label="δ = 0: before shearing")
+                ax.set_xlim(left=0)
+                ax.set_xlabel("shear displacement δ (m)")
+                ax.grid(alpha=0.3)
+                ax.legend(fontsize=7)
+            # Shared by the panels: set once every panel's data is in; counts, so whole ticks and
+            # room for one event when nothing broke.
+            axes[0][0].set_ylim(0, max(1.0, axes[0][0].get_ylim()[1]))
+            axes[0][0].yaxis.set_major_locator(self.plt.MaxNLocator(integer=True))
+            axes[0][0].set_ylabel("cumulative breakage events")
+            fig.tight_layout()
+            self.save(fig, f"cumulative_breakage_{file_stem(group)}_{file_stem(size)}")
+
     # ---- S̄ and Sᵐ per configuration ----------------------------------------------------------
     def shear_force(self):
         configurations = [c for c in read(self.dir, "configurations.csv") if int(c["succeeded"]) > 0]
@@ -300,7 +361,7 @@ def main(argv):
         return 2
     plt.rcParams.update({"svg.hashsalt": "rubble-report", "font.size": 9})
     f = Figures(argv[0], plt)
-    for draw in (f.records, f.shear_force, f.strength_effect, f.mohr_coulomb, f.box_length):
+    for draw in (f.records, f.cumulative_breakage, f.shear_force, f.strength_effect, f.mohr_coulomb, f.box_length):
         draw()
     return 0
 

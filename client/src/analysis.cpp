@@ -14,12 +14,15 @@ std::string mean_sd(const v1::Statistic& s, const char* f) {
 }
 
 void print_configurations(const v1::CampaignAnalysis& a) {
-  Table t({"configuration", "n", "S̄ (N)", "Sᵐ (N)", "τ̄_R (Pa)", "τ_Rᵐ (Pa)", "breakage"},
-          {false, true, true, true, true, true, true});
+  Table t({"configuration", "n", "S̄ (N)", "Sᵐ (N)", "τ̄_R (Pa)", "τ_Rᵐ (Pa)", "breakage", "events before",
+           "events during"},
+          {false, true, true, true, true, true, true, true, true});
   for (const auto& c : a.configurations())
     t.add({c.configuration(), fmt::format("{}", c.succeeded()), mean_sd(c.mean_shear_force(), "{:.2f}"),
            mean_sd(c.max_shear_force(), "{:.2f}"), mean_sd(c.mean_shear_resistance(), "{:.0f}"),
-           mean_sd(c.max_shear_strength(), "{:.0f}"), mean_sd(c.breakage_events(), "{:.1f}")});
+           mean_sd(c.max_shear_strength(), "{:.0f}"), mean_sd(c.breakage_events(), "{:.1f}"),
+           mean_sd(c.breakage_events_before_shearing(), "{:.1f}"),
+           mean_sd(c.breakage_events_during_shearing(), "{:.1f}")});
   t.print();
 }
 
@@ -81,14 +84,15 @@ void print_box_length(const v1::CampaignAnalysis& a) {
 void csv_configurations(const v1::CampaignAnalysis& a) {
   std::vector<std::string> header = {"configuration", "group", "size", "box_length", "pressure", "cohesion", "succeeded"};
   for (const char* q : {"mean_shear_force", "max_shear_force", "mean_shear_resistance", "max_shear_strength",
-                        "breakage_events"})
+                        "breakage_events", "breakage_events_before_shearing", "breakage_events_during_shearing"})
     for (const char* s : {"_mean", "_sd", "_n"}) header.push_back(std::string(q) + s);
   fmt::print("{}", csv_line(header));
   for (const auto& c : a.configurations()) {
     std::vector<std::string> row = {c.configuration(), c.group(), c.size(), exact(c.box_length()),
                                     exact(c.pressure()), exact(c.cohesion()), fmt::format("{}", c.succeeded())};
     for (const v1::Statistic* s : {&c.mean_shear_force(), &c.max_shear_force(), &c.mean_shear_resistance(),
-                                   &c.max_shear_strength(), &c.breakage_events()}) {
+                                   &c.max_shear_strength(), &c.breakage_events(),
+                                   &c.breakage_events_before_shearing(), &c.breakage_events_during_shearing()}) {
       row.push_back(exact(s->mean()));
       row.push_back(exact(s->sd()));
       row.push_back(fmt::format("{}", s->n()));

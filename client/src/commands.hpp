@@ -34,7 +34,7 @@ int analysis_command(Session& session, const std::string& campaign_id, const std
 struct ReportOptions {
   std::string campaign_id, output_dir;
   std::string python = RUBBLE_REPORT_PYTHON_DEFAULT;  // runs client/report/figures.py
-  bool records = true;   // fetch the HDF5 files of the S–δ records
+  bool records = true;   // fetch HDF5 files: the S–δ records and the cumulative breakage
   bool figures = true;   // false: CSVs only, no Python needed
 };
 int report_command(Session& session, const ReportOptions& options);

@@ -87,7 +87,8 @@ int main(int argc, char** argv) {
   report_cmd->add_option("CAMPAIGN", report_options.campaign_id, "campaign id")->required();
   report_cmd->add_option("-o,--output", report_options.output_dir, "directory to write (created if missing)")
       ->required();
-  report_cmd->add_flag("--no-records", no_records, "do not fetch HDF5 files: no S–δ records figure");
+  report_cmd->add_flag("--no-records", no_records,
+                       "do not fetch HDF5 files: no S–δ records and no cumulative breakage figures");
   report_cmd->add_flag("--csv-only", csv_only, "write the CSVs only (no Python, no figures)");
   report_cmd->add_option("--python", report_options.python, "Python 3 with matplotlib that draws the figures")
       ->envname("RUBBLE_PYTHON")

@@ -1,7 +1,8 @@
 // rubble report CAMPAIGN -o DIR [--no-records] [--csv-only] [--python PATH]
 //
-// The numbers come from the server (GetAnalysis, ListRuns) and, for the S–δ records, from the
-// runs' HDF5 files (DownloadArtifact, /series read with the HDF5 C API). Everything plotted is
+// The numbers come from the server (GetAnalysis, ListRuns) and, for the S–δ records and the
+// cumulative breakage against δ, from the runs' HDF5 files (DownloadArtifact, /series and
+// /summary read with the HDF5 C API). Everything plotted is
 // written as CSV first; client/report/figures.py then draws the figures from those CSVs alone
 // (matplotlib, Agg). The files are made in a staging directory inside DIR and moved into place
 // only when all of them exist, so a failed report writes nothing.
@@ -217,7 +218,9 @@ void write_configurations(const fs::path& dir, const Data& d) {
                                                             {"max_shear_force", "_N"},
                                                             {"mean_shear_resistance", "_Pa"},
                                                             {"max_shear_strength", "_Pa"},
-                                                            {"breakage_events", ""}};
+                                                            {"breakage_events", ""},
+                                                            {"breakage_events_before_shearing", ""},
+                                                            {"breakage_events_during_shearing", ""}};
   for (const auto& [q, unit] : quantities)
     for (const char* s : {"_mean", "_sd"}) header.push_back(std::string(q) + s + unit);
   CsvFile f(dir / "configurations.csv", header);
@@ -225,7 +228,8 @@ void write_configurations(const fs::path& dir, const Data& d) {
     std::vector<std::string> row = configuration_cells(c);
     row.push_back(count(c.succeeded()));
     for (const v1::Statistic* s : {&c.mean_shear_force(), &c.max_shear_force(), &c.mean_shear_resistance(),
-                                   &c.max_shear_strength(), &c.breakage_events()}) {
+                                   &c.max_shear_strength(), &c.breakage_events(),
+                                   &c.breakage_events_before_shearing(), &c.breakage_events_during_shearing()}) {
       row.push_back(s->n() > 0 ? exact(s->mean()) : "");
       row.push_back(s->n() > 0 ? exact(s->sd()) : "");
     }
@@ -238,7 +242,7 @@ void write_runs(const fs::path& dir, const Data& d) {
   CsvFile f(dir / "runs.csv",
             {"run_id", "configuration", "group", "size", "box_length_m", "pressure_Pa", "cohesion_Pa", "packing_seed",
              "mean_shear_force_N", "max_shear_force_N", "mean_shear_resistance_Pa", "max_shear_strength_Pa",
-             "breakage_events"});
+             "breakage_events", "breakage_events_before_shearing", "breakage_events_during_shearing"});
   for (const auto& r : d.runs) {
     const auto it = d.configuration.find(r.configuration());
     if (it == d.configuration.end()) continue;
@@ -250,6 +254,11 @@ void write_runs(const fs::path& dir, const Data& d) {
                            exact(w.max_shear_force()), exact(w.mean_shear_resistance()),
                            exact(w.max_shear_strength()),
                            count(static_cast<std::int64_t>(r.result().breakage_events()))});
+    // Empty for a result stored without the split (docs/service.md, schema version 2).
+    const v1::RunResult& x = r.result();
+    const bool split = x.has_breakage_events_before_shearing() && x.has_breakage_events_during_shearing();
+    row.push_back(split ? count(static_cast<std::int64_t>(x.breakage_events_before_shearing())) : "");
+    row.push_back(split ? count(static_cast<std::int64_t>(x.breakage_events_during_shearing())) : "");
     f.row(row);
   }
   f.close();
@@ -422,37 +431,61 @@ std::vector<double> read_series(hid_t file, const std::string& name, const std::
   return v;
 }
 
-void write_records(Session& s, const fs::path& dir, const Data& d, bool fetch) {
-  CsvFile f(dir / "shear_force_records.csv",
-            {"size", "panel", "configuration", "group", "box_length_m", "pressure_Pa", "cohesion_Pa", "run_id",
-             "packing_seed", "shear_displacement_m", "shear_force_N"});
-  if (!fetch) {
-    f.close();
-    return;
-  }
-  std::vector<std::pair<std::string, const v1::ConfigurationSummary*>> plan;  // (panel, configuration) per run
-  std::vector<const v1::Run*> runs;
-  std::vector<std::string> sizes;
+// An unsigned attribute of /summary; nullopt when the file has none (written by an engine
+// that did not record it).
+std::optional<std::uint64_t> read_summary_count(hid_t file, const char* name, const std::string& path) {
+  if (H5Aexists_by_name(file, "/summary", name, kH5Default) <= 0) return std::nullopt;
+  H5Handle a(H5Aopen_by_name(file, "/summary", name, kH5Default, kH5Default), H5Aclose);
+  std::uint64_t v = 0;
+  if (a.id < 0 || H5Aread(a.id, H5T_NATIVE_UINT64, &v) < 0) fail(fmt::format("{}: cannot read /summary {}", path, name));
+  return v;
+}
+
+// What the report reads from one run's HDF5 file.
+struct RunFile {
+  std::vector<double> delta;     // /series/shear_displacement, m
+  std::vector<double> force;     // /series/shear_force, N
+  std::vector<double> breakage;  // /series/breakage_count: cumulative events at each sample's end
+  std::optional<std::uint64_t> before;  // /summary breakage_events_before_shearing
+};
+
+// The configurations of the cumulative-breakage figures: those with breakage (finite c) and a
+// succeeded run, in campaign order.
+std::vector<const v1::ConfigurationSummary*> breaking_configurations(const Data& d) {
+  std::vector<const v1::ConfigurationSummary*> out;
+  for (const auto& c : d.analysis.configurations())
+    if (std::isfinite(c.cohesion()) && d.runs_of.count(c.configuration()) > 0) out.push_back(&c);
+  return out;
+}
+
+// One S–δ record to draw: a run and the panel of its size class's figure.
+struct RecordRun {
+  std::string panel;
+  const v1::ConfigurationSummary* configuration = nullptr;
+  const v1::Run* run = nullptr;
+};
+
+std::vector<RecordRun> record_runs(const Data& d) {
+  std::vector<RecordRun> out;
   for (const RecordSet& set : choose_records(d))
     for (const auto& [panel, c] : set.panels) {
       const auto rs = d.runs_of.find(c->configuration());
       if (rs == d.runs_of.end()) continue;
-      for (const v1::Run* r : rs->second) {
-        plan.emplace_back(panel, c);
-        runs.push_back(r);
-      }
+      for (const v1::Run* r : rs->second) out.push_back(RecordRun{panel, c, r});
     }
-  if (runs.empty()) {
-    f.close();
-    return;
-  }
+  return out;
+}
+
+// Downloads each run's file once (verified like `fetch`), reads what the report needs, deletes it.
+std::map<std::string, RunFile> fetch_run_files(Session& s, const fs::path& dir, const std::vector<const v1::Run*>& runs) {
+  std::map<std::string, RunFile> files;
+  if (runs.empty()) return files;
   const fs::path fetched = dir / "fetch";
   fs::create_directories(fetched);
-  fmt::print(stderr, "fetching {} artifacts for the S–δ records ...\n", runs.size());
+  fmt::print(stderr, "fetching {} artifacts for the S–δ records and the cumulative breakage ...\n", runs.size());
   H5Eset_auto2(kH5Default, nullptr, nullptr);
   for (std::size_t k = 0; k < runs.size(); ++k) {
     const v1::Run& r = *runs[k];
-    const v1::ConfigurationSummary& c = *plan[k].second;
     const fs::path h5 = fetched / (r.id() + ".h5");
     {
       v1::DownloadArtifactRequest request;
@@ -462,23 +495,103 @@ void write_records(Session& s, const fs::path& dir, const Data& d, bool fetch) {
       s.check(net::download_to_file(*ctx, *reader, h5.string()));
     }
     fmt::print(stderr, "  [{}/{}] {} ({}, seed {}): {} bytes\n", k + 1, runs.size(), r.id().substr(0, 12),
-               c.configuration(), r.packing_seed(), fs::file_size(h5));
-    std::vector<double> delta, force;
+               r.configuration(), r.packing_seed(), fs::file_size(h5));
+    RunFile f;
     {
+      const std::string name = r.id() + ".h5";
       H5Handle file(H5Fopen(h5.c_str(), H5F_ACC_RDONLY, kH5Default), H5Fclose);
       if (file.id < 0) fail(fmt::format("{}: not an HDF5 file (run {})", h5.string(), r.id()));
-      delta = read_series(file.id, "shear_displacement", r.id() + ".h5");
-      force = read_series(file.id, "shear_force", r.id() + ".h5");
+      f.delta = read_series(file.id, "shear_displacement", name);
+      f.force = read_series(file.id, "shear_force", name);
+      f.breakage = read_series(file.id, "breakage_count", name);
+      f.before = read_summary_count(file.id, "breakage_events_before_shearing", name);
     }
-    if (delta.size() != force.size())
-      fail(fmt::format("{}.h5: /series/shear_displacement and shear_force differ in length", r.id()));
-    for (std::size_t i = 0; i < delta.size(); ++i)
-      f.row({c.size(), plan[k].first, c.configuration(), c.group(), exact(c.box_length()), exact(c.pressure()),
-             exact(c.cohesion()), r.id(), count(static_cast<std::int64_t>(r.packing_seed())), exact(delta[i]),
-             exact(force[i])});
+    if (f.delta.size() != f.force.size() || f.delta.size() != f.breakage.size())
+      fail(fmt::format("{}.h5: /series/shear_displacement, shear_force and breakage_count differ in length", r.id()));
+    files.emplace(r.id(), std::move(f));
     fs::remove(h5);
   }
   fs::remove_all(fetched);
+  return files;
+}
+
+void write_records(const fs::path& dir, const std::vector<RecordRun>& plan, const std::map<std::string, RunFile>& files) {
+  CsvFile f(dir / "shear_force_records.csv",
+            {"size", "panel", "configuration", "group", "box_length_m", "pressure_Pa", "cohesion_Pa", "run_id",
+             "packing_seed", "shear_displacement_m", "shear_force_N"});
+  for (const RecordRun& p : plan) {
+    const auto it = files.find(p.run->id());
+    if (it == files.end()) continue;
+    const RunFile& rf = it->second;
+    const v1::ConfigurationSummary& c = *p.configuration;
+    for (std::size_t i = 0; i < rf.delta.size(); ++i)
+      f.row({c.size(), p.panel, c.configuration(), c.group(), exact(c.box_length()), exact(c.pressure()),
+             exact(c.cohesion()), p.run->id(), count(static_cast<std::int64_t>(p.run->packing_seed())),
+             exact(rf.delta[i]), exact(rf.force[i])});
+  }
+  f.close();
+}
+
+// Mean and sample standard deviation (0 for one value), as GetAnalysis has them.
+std::pair<double, double> mean_sd(const std::vector<double>& x) {
+  double mean = 0.0;
+  for (double v : x) mean += v;
+  mean /= static_cast<double>(x.size());
+  double ss = 0.0;
+  for (double v : x) ss += (v - mean) * (v - mean);
+  return {mean, x.size() > 1 ? std::sqrt(ss / static_cast<double>(x.size() - 1)) : 0.0};
+}
+
+// Per breaking configuration, the mean over its packings of the cumulative breakage count
+// against δ: sample 0 is δ = 0, the events before shearing (/summary); sample k >= 1 the
+// k-th sample of /series (breakage_count at its end, so it includes the events before shearing).
+void write_cumulative_breakage(const fs::path& dir, const Data& d, const std::map<std::string, RunFile>& files) {
+  CsvFile f(dir / "cumulative_breakage.csv",
+            {"configuration", "group", "size", "box_length_m", "pressure_Pa", "cohesion_Pa", "runs", "sample",
+             "shear_displacement_m", "breakage_count_mean", "breakage_count_sd"});
+  for (const v1::ConfigurationSummary* c : breaking_configurations(d)) {
+    std::vector<const RunFile*> rf;
+    for (const v1::Run* r : d.runs_of.at(c->configuration())) {
+      const auto it = files.find(r->id());
+      if (it != files.end()) rf.push_back(&it->second);
+    }
+    if (rf.empty()) continue;
+    const std::vector<std::string> cells = configuration_cells(*c);
+    const auto row = [&](std::size_t runs, std::size_t sample, double delta, const std::vector<double>& counts) {
+      std::vector<std::string> r = cells;
+      const auto [mean, sd] = mean_sd(counts);
+      r.insert(r.end(), {count(static_cast<std::int64_t>(runs)), count(static_cast<std::int64_t>(sample)),
+                         exact(delta), exact(mean), exact(sd)});
+      f.row(r);
+    };
+    std::vector<double> before;
+    for (const RunFile* x : rf)
+      if (x->before) before.push_back(static_cast<double>(*x->before));
+    if (before.size() < rf.size())
+      fmt::print(stderr, "note: {}: {} of {} files do not record the events before shearing (older engine)\n",
+                 c->configuration(), rf.size() - before.size(), rf.size());
+    if (!before.empty()) row(before.size(), 0, 0.0, before);
+    // The runs of a configuration share the sampling grid (same Δδ, δ̇, Δt); a shorter series
+    // limits the samples averaged.
+    std::size_t samples = rf.front()->delta.size();
+    for (const RunFile* x : rf) samples = std::min(samples, x->delta.size());
+    for (const RunFile* x : rf)
+      if (x->delta.size() != samples) {
+        fmt::print(stderr, "note: {}: the runs' series differ in length; the first {} samples are averaged\n",
+                   c->configuration(), samples);
+        break;
+      }
+    for (std::size_t k = 0; k < samples; ++k) {
+      std::vector<double> delta, counts;
+      for (const RunFile* x : rf) {
+        delta.push_back(x->delta[k]);
+        counts.push_back(x->breakage[k]);
+      }
+      // δ of the sample: the runs' common value (their mean should they differ in the last digits).
+      const bool same = std::all_of(delta.begin(), delta.end(), [&](double v) { return v == delta.front(); });
+      row(rf.size(), k + 1, same ? delta.front() : mean_sd(delta).first, counts);
+    }
+  }
   f.close();
 }
 
@@ -512,8 +625,24 @@ int report_command(Session& s, const ReportOptions& o) {
   write_mohr_coulomb(dir, d);
   write_strength_effect(dir, d);
   write_box_length(dir, d);
-  write_records(s, dir, d, o.records);
-  if (!o.records) fmt::print(stderr, "note: --no-records: no S–δ records fetched or drawn\n");
+  // The HDF5 files: the S–δ records' runs and every run of a configuration with breakage, each
+  // fetched once.
+  std::vector<RecordRun> records;
+  std::map<std::string, RunFile> files;
+  if (o.records) {
+    records = record_runs(d);
+    std::vector<const v1::Run*> wanted;
+    const auto want = [&](const v1::Run* r) {
+      if (std::find(wanted.begin(), wanted.end(), r) == wanted.end()) wanted.push_back(r);
+    };
+    for (const RecordRun& p : records) want(p.run);
+    for (const v1::ConfigurationSummary* c : breaking_configurations(d))
+      for (const v1::Run* r : d.runs_of.at(c->configuration())) want(r);
+    files = fetch_run_files(s, dir, wanted);
+  }
+  write_records(dir, records, files);
+  write_cumulative_breakage(dir, d, files);
+  if (!o.records) fmt::print(stderr, "note: --no-records: no S–δ records or cumulative breakage fetched or drawn\n");
 
   if (o.figures) {
     const int rc = run_python(o.python, script, {dir.string()});

@@ -24,6 +24,13 @@ std::string state_cell(const v1::Run& r) {
 
 bool has_result(const v1::Run& r) { return r.state() == v1::RUN_STATE_SUCCEEDED; }
 
+// The events before and during shearing: empty for packings and for results stored without
+// the split (docs/service.md, schema version 2).
+std::string split_cell(const v1::RunResult& x, bool before) {
+  if (!(x.has_breakage_events_before_shearing() && x.has_breakage_events_during_shearing())) return {};
+  return fmt::format("{}", before ? x.breakage_events_before_shearing() : x.breakage_events_during_shearing());
+}
+
 std::vector<std::string> table_row(const v1::Run& r) {
   const v1::WindowStatistics& w = r.result().window();
   const bool shear = r.kind() == v1::JOB_KIND_SHEAR && has_result(r);
@@ -38,13 +45,15 @@ std::vector<std::string> table_row(const v1::Run& r) {
           value(w.mean_shear_resistance(), "{:.0f}"),
           value(w.max_shear_strength(), "{:.0f}"),
           shear ? fmt::format("{}", r.result().breakage_events()) : "-",
+          shear && !split_cell(r.result(), true).empty() ? split_cell(r.result(), true) : "-",
+          shear && !split_cell(r.result(), false).empty() ? split_cell(r.result(), false) : "-",
           has_result(r) ? fmt::format("{:.1f}", r.result().wall_time()) : "-"};
 }
 
 const std::vector<std::string> kCsvHeader = {
     "run_id", "campaign_id", "configuration", "group", "kind", "packing_seed", "packing_id", "state", "attempts",
     "max_attempts", "mean_shear_force", "max_shear_force", "mean_shear_resistance", "max_shear_strength",
-    "breakage_events", "initial_particles", "final_particles", "porosity", "porosity_consolidated", "dilation",
+    "breakage_events", "breakage_events_before_shearing", "breakage_events_during_shearing", "initial_particles", "final_particles", "porosity", "porosity_consolidated", "dilation",
     "wall_time", "preset", "worker", "error"};
 
 std::vector<std::string> csv_row(const v1::Run& r) {
@@ -54,7 +63,8 @@ std::vector<std::string> csv_row(const v1::Run& r) {
           fmt::format("{}", r.packing_seed()), r.packing_id(), run_state_name(r.state()),
           fmt::format("{}", r.attempts()), fmt::format("{}", r.max_attempts()), exact(w.mean_shear_force()),
           exact(w.max_shear_force()), exact(w.mean_shear_resistance()), exact(w.max_shear_strength()),
-          fmt::format("{}", x.breakage_events()), fmt::format("{}", x.initial_particles()),
+          fmt::format("{}", x.breakage_events()), split_cell(x, true), split_cell(x, false),
+          fmt::format("{}", x.initial_particles()),
           fmt::format("{}", x.final_particles()), exact(x.porosity()), exact(x.porosity_consolidated()),
           exact(x.dilation()), exact(x.wall_time()), x.preset(), x.worker(), r.error()};
 }
@@ -95,8 +105,8 @@ int runs_command(Session& s, const RunsQuery& q) {
       break;
     case Format::table: {
       Table t({"run", "configuration", "seed", "state", "attempts", "S̄ (N)", "Sᵐ (N)", "τ̄_R (Pa)", "τ_Rᵐ (Pa)",
-               "breakage", "wall (s)"},
-              {false, false, true, false, true, true, true, true, true, true, true});
+               "breakage", "events before", "events during", "wall (s)"},
+              {false, false, true, false, true, true, true, true, true, true, true, true, true});
       for (const auto& r : runs) t.add(table_row(r));
       t.print();
       fmt::print(stderr, "{} of {} runs\n", runs.size(), total);

@@ -52,6 +52,21 @@ class Cluster:
             time.sleep(0.05)
         self.address = "127.0.0.1:" + open(port_file).read().strip()
 
+    def restart_server(self, while_stopped=None):
+        """SIGTERM the server, wait for it, call while_stopped() (if given), and start it again on
+        the same data directory (a new port; running workers are not told)."""
+        for k, (name, proc, log) in enumerate(self.procs):
+            if name == "server":
+                proc.send_signal(signal.SIGTERM)
+                assert proc.wait(timeout=20) == 0, f"rubble-server exited with {proc.returncode}"
+                log.close()
+                del self.procs[k]
+                break
+        os.remove(os.path.join(self.tmp, "server.port"))
+        if while_stopped is not None:
+            while_stopped()
+        self.start_server()
+
     def start_worker(self, name, until_drained=False):
         args = [ARGS.worker, "--server", self.address, "--token-file", os.path.join(self.tmp, "worker.token"),
                 "--name", name, "--poll-seconds", "0.3", "--work-dir", os.path.join(self.tmp, "work-" + name)]

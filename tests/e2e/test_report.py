@@ -7,7 +7,13 @@ processes (--until-drained) running a small campaign that has data for every fig
   numbers   every CSV number equals GetAnalysis / ListRuns (called here with the Python stubs);
             the Mohr–Coulomb points refit by numpy give the RPC's fits; the box-length fits equal
             an independent least-squares fit (numpy for the line, scipy for the exponential); the
-            S–δ records equal the fetched HDF5 file read with h5py
+            S–δ records equal the fetched HDF5 file read with h5py; the cumulative breakage
+            against δ equals the mean over packings recomputed from every run's /series and
+            /summary
+  breakage  every run's events before and during shearing (ListRuns, `rubble runs` csv/json)
+            equal its HDF5 /summary attributes and add up to breakage_events; the analysis's mean
+            ± sd of both (GetAnalysis, `rubble analysis --format csv`) equal those recomputed
+            from the runs; a schema-1 database without them gets them back from the HDF5 files
   errors    an unknown campaign id: exit 3, a clear message, nothing written; a missing Python:
             exit 1 and nothing written; --csv-only needs no Python
 
@@ -25,6 +31,8 @@ Every process started here is stopped at the end, whatever happens.
 import csv
 import math
 import os
+import sqlite3
+import statistics
 import sys
 import time
 import xml.etree.ElementTree as ET
@@ -62,11 +70,16 @@ name = "box_length"
 "loading.pressure" = [5.75e3, 11.03e3]
 """
 
-FIGURES = ["shear_force_records_large", "shear_force_records_small", "shear_force_strength",
-           "shear_force_strength_small", "shear_force_box_length", "strength_effect", "strength_effect_normalised",
-           "mohr_coulomb_strength", "mohr_coulomb_box_length", "box_length_effect"]
+# The figures drawn from the HDF5 files (left out by --no-records) ...
+HDF5_FIGURES = ["shear_force_records_large", "shear_force_records_small", "cumulative_breakage_strength_large",
+                "cumulative_breakage_strength_small_small"]
+FIGURES = HDF5_FIGURES + ["shear_force_strength", "shear_force_strength_small", "shear_force_box_length",
+                          "strength_effect", "strength_effect_normalised", "mohr_coulomb_strength",
+                          "mohr_coulomb_box_length", "box_length_effect"]
 CSVS = ["configurations", "runs", "mohr_coulomb", "mohr_coulomb_points", "strength_effect",
-        "strength_effect_points", "box_length_effect", "box_length_effect_points", "shear_force_records"]
+        "strength_effect_points", "box_length_effect", "box_length_effect_points", "shear_force_records",
+        "cumulative_breakage"]
+SPLIT = ("breakage_events_before_shearing", "breakage_events_during_shearing")
 
 
 class ReportCluster(e2e.Cluster):
@@ -80,6 +93,52 @@ class ReportCluster(e2e.Cluster):
         channel = grpc.insecure_channel(self.address)
         md = [("authorization", f"Bearer {e2e.CLIENT_TOKEN}")]
         return pb, rpc.CampaignServiceStub(channel), rpc.RunServiceStub(channel), md, channel
+
+    def analysis_and_runs(self, campaign):
+        """GetAnalysis and the succeeded shear runs (ListRuns), from the stubs."""
+        pb, campaigns, runs_svc, md, channel = self.stubs()
+        try:
+            a = campaigns.GetAnalysis(pb.GetAnalysisRequest(id=campaign), metadata=md, timeout=30)
+            runs, token = [], ""
+            while True:
+                r = runs_svc.ListRuns(pb.ListRunsRequest(campaign_id=campaign, kind=pb.JOB_KIND_SHEAR,
+                                                         state=pb.RUN_STATE_SUCCEEDED, page_size=1000,
+                                                         page_token=token), metadata=md, timeout=30)
+                runs += r.runs
+                token = r.next_page_token
+                if not token:
+                    break
+        finally:
+            channel.close()
+        return a, runs
+
+    def run_files(self, runs):
+        """Every run's HDF5 file (DownloadArtifact through the stubs, read with h5py): /summary's
+        breakage counts and /series' δ and cumulative breakage, by run id."""
+        import h5py
+        import hashlib
+        pb, _, runs_svc, md, channel = self.stubs()
+        files = {}
+        try:
+            for run in runs:
+                chunks = list(runs_svc.DownloadArtifact(pb.DownloadArtifactRequest(run_id=run.id), metadata=md,
+                                                        timeout=60))
+                data = b"".join(c.data for c in chunks)
+                assert hashlib.sha256(data).hexdigest() == run.result.artifact_sha256, run.id
+                path = os.path.join(self.tmp, f"split-{run.id}.h5")
+                with open(path, "wb") as f:
+                    f.write(data)
+                with h5py.File(path, "r") as f:
+                    attrs = f["summary"].attrs
+                    files[run.id] = {"events": int(attrs["breakage_events"]),
+                                     "before": int(attrs["breakage_events_before_shearing"]),
+                                     "during": int(attrs["breakage_events_during_shearing"]),
+                                     "delta": [float(x) for x in f["series/shear_displacement"][()]],
+                                     "count": [int(x) for x in f["series/breakage_count"][()]]}
+                os.remove(path)
+        finally:
+            channel.close()
+        return files
 
 
 # ---- checks -------------------------------------------------------------------------------
@@ -152,20 +211,7 @@ def ssr_exponential(x, y, a, b, k):
 
 
 def check_numbers(out, cluster, campaign):
-    pb, campaigns, runs_svc, md, channel = cluster.stubs()
-    try:
-        a = campaigns.GetAnalysis(pb.GetAnalysisRequest(id=campaign), metadata=md, timeout=30)
-        runs, token = [], ""
-        while True:
-            r = runs_svc.ListRuns(pb.ListRunsRequest(campaign_id=campaign, kind=pb.JOB_KIND_SHEAR,
-                                                     state=pb.RUN_STATE_SUCCEEDED, page_size=1000, page_token=token),
-                                  metadata=md, timeout=30)
-            runs += r.runs
-            token = r.next_page_token
-            if not token:
-                break
-    finally:
-        channel.close()
+    a, runs = cluster.analysis_and_runs(campaign)
     assert len(runs) == 34, len(runs)
     checked = 0
 
@@ -180,7 +226,7 @@ def check_numbers(out, cluster, campaign):
         close(r["pressure_Pa"], c.pressure)
         close(r["cohesion_Pa"], c.cohesion)
         for q, unit in (("mean_shear_force", "_N"), ("max_shear_force", "_N"), ("mean_shear_resistance", "_Pa"),
-                        ("max_shear_strength", "_Pa"), ("breakage_events", "")):
+                        ("max_shear_strength", "_Pa"), ("breakage_events", "")) + tuple((q, "") for q in SPLIT):
             s = getattr(c, q)
             close(r[f"{q}_mean{unit}"], s.mean, what=f"{c.configuration} {q} mean")
             close(r[f"{q}_sd{unit}"], s.sd, what=f"{c.configuration} {q} sd")
@@ -198,6 +244,9 @@ def check_numbers(out, cluster, campaign):
                        ("mean_shear_resistance_Pa", w.mean_shear_resistance),
                        ("max_shear_strength_Pa", w.max_shear_strength), ("breakage_events", run.result.breakage_events)):
             close(r[col], v, what=f"{run.id} {col}")
+            checked += 1
+        for q in SPLIT:
+            assert int(r[q]) == getattr(run.result, q), (run.id, q, r[q])
             checked += 1
     assert any(int(r["breakage_events"]) > 0 for r in rows), "c = 50 kPa should break something"
 
@@ -330,6 +379,128 @@ def check_records(out, cluster):
     return len(rows)
 
 
+def check_split(cluster, campaign, a, runs, files):
+    """The events before and during shearing: each run's (ListRuns, `rubble runs`) equal its file's
+    /summary and add up; the analysis's statistics (GetAnalysis, `rubble analysis`) equal those
+    recomputed from the runs. Returns how many numbers were compared."""
+    checked = 0
+    for run in runs:
+        f = files[run.id]
+        assert f["before"] + f["during"] == f["events"] == run.result.breakage_events, (run.id, f)
+        for q, key in zip(SPLIT, ("before", "during")):
+            assert run.result.HasField(q), (run.id, q)
+            assert getattr(run.result, q) == f[key], (run.id, q, getattr(run.result, q), f[key])
+            checked += 1
+    # c = 50 kPa breaks blocks; whether before or during shearing is the engine's business.
+    assert sum(f["events"] for f in files.values()) > 0
+    print(f"      breakage events: {sum(f['before'] for f in files.values())} before shearing, "
+          f"{sum(f['during'] for f in files.values())} during, over {len(runs)} runs")
+
+    # The analysis: mean and sample sd over packings, recomputed.
+    for c in a.configurations:
+        mine = [files[r.id] for r in runs if r.configuration == c.configuration]
+        for q, key in zip(SPLIT, ("before", "during")):
+            xs = [f[key] for f in mine]
+            stat = getattr(c, q)
+            assert stat.n == len(xs) == c.succeeded, (c.configuration, q, stat)
+            close(stat.mean, statistics.mean(xs), what=f"{c.configuration} {q} mean")
+            close(stat.sd, statistics.stdev(xs) if len(xs) > 1 else 0.0, what=f"{c.configuration} {q} sd")
+            checked += 2
+
+    # The CLI: runs (csv, json, table) and analysis (csv, table).
+    rows = list(csv.DictReader(cluster.rubble("runs", "--campaign", campaign, "--format", "csv", "--kind",
+                                              "shear").stdout.splitlines()))
+    assert len(rows) == len(runs)
+    for r in rows:
+        f = files[r["run_id"]]
+        assert (int(r["breakage_events_before_shearing"]), int(r["breakage_events_during_shearing"])) == \
+               (f["before"], f["during"]), r
+        checked += 2
+    for r in cluster.runs(campaign):
+        if r["kind"] == "JOB_KIND_SHEAR":
+            f = files[r["id"]]
+            assert int(r["result"]["breakage_events_before_shearing"]) == f["before"], r["result"]
+            assert int(r["result"]["breakage_events_during_shearing"]) == f["during"], r["result"]
+        else:  # packings do not split their (zero) breakage events
+            assert "breakage_events_before_shearing" not in r.get("result", {}), r
+    table = cluster.rubble("runs", "--campaign", campaign).stdout
+    assert "events before" in table.splitlines()[0] and "events during" in table.splitlines()[0], table
+    rows = list(csv.DictReader(cluster.rubble("analysis", campaign, "--format", "csv").stdout.splitlines()))
+    by_name = {c.configuration: c for c in a.configurations}
+    for r in rows:
+        c = by_name[r["configuration"]]
+        for q in SPLIT:
+            stat = getattr(c, q)
+            assert float(r[f"{q}_mean"]) == stat.mean and float(r[f"{q}_sd"]) == stat.sd, (r, stat)
+            assert int(r[f"{q}_n"]) == stat.n
+            checked += 2
+    table = cluster.rubble("analysis", campaign).stdout
+    assert "events before" in table and "events during" in table, table
+    return checked
+
+
+def check_cumulative_breakage(out, a, runs, files):
+    """cumulative_breakage.csv: per configuration with breakage (finite c), sample 0 at δ = 0 the
+    mean ± sd over packings of the events before shearing (/summary), then every /series sample's δ
+    and the mean ± sd of breakage_count, recomputed from the runs' files."""
+    _, rows = read_csv(os.path.join(out, "cumulative_breakage.csv"))
+    breaking = [c for c in a.configurations if math.isfinite(c.cohesion) and c.succeeded > 0]
+    assert [c for c in by_first(rows, "configuration")] == [c.configuration for c in breaking], \
+        (list(by_first(rows, "configuration")), [c.configuration for c in breaking])
+    mine = by_first(rows, "configuration")
+    checked = 0
+    for c in breaking:
+        fs = [files[r.id] for r in runs if r.configuration == c.configuration]
+        crows = mine[c.configuration]
+        samples = len(fs[0]["delta"])
+        assert all(len(f["delta"]) == samples for f in fs)
+        assert len(crows) == samples + 1, (c.configuration, len(crows), samples)
+        for k, r in enumerate(crows):
+            assert (r["group"], r["size"]) == (c.group, c.size), r
+            close(r["box_length_m"], c.box_length)
+            close(r["pressure_Pa"], c.pressure)
+            close(r["cohesion_Pa"], c.cohesion)
+            assert int(r["sample"]) == k and int(r["runs"]) == len(fs), r
+            if k == 0:
+                delta, counts = 0.0, [f["before"] for f in fs]
+            else:
+                deltas = {f["delta"][k - 1] for f in fs}
+                assert len(deltas) == 1, (c.configuration, k, deltas)  # one sampling grid
+                delta, counts = deltas.pop(), [f["count"][k - 1] for f in fs]
+            assert float(r["shear_displacement_m"]) == delta, (r, delta)
+            close(r["breakage_count_mean"], statistics.mean(counts), what=f"{c.configuration} sample {k} mean")
+            close(r["breakage_count_sd"], statistics.stdev(counts) if len(counts) > 1 else 0.0,
+                  what=f"{c.configuration} sample {k} sd")
+            checked += 3
+        # The last sample holds every event of the run.
+        close(crows[-1]["breakage_count_mean"], statistics.mean(f["events"] for f in fs))
+    return checked
+
+
+def by_first(rows, field):
+    out = {}
+    for r in rows:
+        out.setdefault(r[field], []).append(r)
+    return out
+
+
+def strip_split(cluster):
+    """The data directory as a schema-1 server left it: results without the split."""
+    pb, _, _, _, channel = cluster.stubs()
+    channel.close()
+    db = sqlite3.connect(os.path.join(cluster.tmp, "data", "rubble.sqlite3"))
+    try:
+        for rid, blob in db.execute("SELECT id, result_pb FROM runs WHERE result_pb IS NOT NULL").fetchall():
+            r = pb.RunResult.FromString(blob)
+            for q in SPLIT:
+                r.ClearField(q)
+            db.execute("UPDATE runs SET result_pb = ? WHERE id = ?", (r.SerializeToString(), rid))
+        db.execute("PRAGMA user_version = 1")
+        db.commit()
+    finally:
+        db.close()
+
+
 def test_report(cluster):
     t0 = time.monotonic()
     cluster.start_server()
@@ -356,22 +527,32 @@ def test_report(cluster):
     expected = sorted([f"{n}.{e}" for n in FIGURES for e in ("png", "svg")] + [f"{n}.csv" for n in CSVS])
     assert listed == expected, f"listed {listed}\nexpected {expected}\nstderr:\n{r.stderr}"
     assert sorted(os.listdir(report_dir)) == expected, sorted(os.listdir(report_dir))
-    assert "fetching 8 artifacts" in r.stderr, r.stderr
     for n in FIGURES:
         check_png(os.path.join(report_dir, n + ".png"))
         check_svg(os.path.join(report_dir, n + ".svg"))
     checked, runs = check_numbers(report_dir, cluster, campaign)
     samples = check_records(report_dir, cluster)
+    a, _ = cluster.analysis_and_runs(campaign)
+    files = cluster.run_files(runs)
+    split = check_split(cluster, campaign, a, runs, files)
+    cumulative = check_cumulative_breakage(report_dir, a, runs, files)
+    # Each file fetched once: the records' runs and every run with breakage.
+    _, records = read_csv(os.path.join(report_dir, "shear_force_records.csv"))
+    breaking = {c.configuration for c in a.configurations if math.isfinite(c.cohesion)}
+    fetched = {r["run_id"] for r in records} | {r.id for r in runs if r.configuration in breaking}
+    assert f"fetching {len(fetched)} artifacts" in r.stderr, (len(fetched), r.stderr)
     print(f"      campaign {t_campaign:.1f} s, report {t_report:.1f} s; {len(FIGURES)} figures, {checked} numbers "
-          f"checked against the RPCs, {samples} S–δ samples")
+          f"checked against the RPCs, {samples} S–δ samples, {split} breakage splits and statistics, "
+          f"{cumulative} cumulative-breakage numbers against the HDF5 files")
 
     # Again into the same directory, without the records: the files it writes are replaced, the
     # others (the records' figures) left alone.
     r = cluster.rubble("report", campaign, "-o", report_dir, "--no-records")
     again = sorted(os.path.basename(p) for p in r.stdout.split())
-    assert again == [e for e in expected if not e.startswith("shear_force_records_")], again
+    assert again == [e for e in expected if e.rpartition(".")[0] not in HDF5_FIGURES], again
     assert sorted(os.listdir(report_dir)) == expected, sorted(os.listdir(report_dir))
-    assert "no S–δ records" in r.stderr, r.stderr
+    assert "no S–δ records" in r.stderr and "fetching" not in r.stderr, r.stderr
+    assert read_csv(os.path.join(report_dir, "cumulative_breakage.csv"))[1] == []
 
     # CSVs only: no Python is needed, not even a working one.
     csv_dir = os.path.join(cluster.tmp, "csv-only")
@@ -395,6 +576,16 @@ def test_report(cluster):
     assert os.listdir(bad_dir) == [], os.listdir(bad_dir)
     r = cluster.rubble("report", campaign, expect=2)  # -o is required
     assert "--output" in r.stderr, r.stderr
+
+    # A schema-1 database (results without the split, as a server before it stored them) is
+    # migrated at start: the split comes back from the HDF5 files, equal to what the workers sent.
+    cluster.restart_server(while_stopped=lambda: strip_split(cluster))
+    assert f"{len(runs)} read from their HDF5 files, 0 already in the result, 0 unknown" in cluster.log("server"), \
+        cluster.log("server")
+    a2, runs2 = cluster.analysis_and_runs(campaign)
+    assert sorted(r.SerializeToString(deterministic=True) for r in runs2) == \
+           sorted(r.SerializeToString(deterministic=True) for r in runs)
+    assert a2.SerializeToString(deterministic=True) == a.SerializeToString(deterministic=True)
 
 
 TESTS = [test_report]
