@@ -8,8 +8,10 @@
 #include <set>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 
 #include "campaign.hpp"
 #include "rubble/config.hpp"
@@ -86,7 +88,7 @@ TEST_F(Reference, ConfigurationsAreDistinctAndValid) {
   }
 }
 
-// The runs share packings: one per (size, L) and seed; the material study's own E and μ_c do not
+// The runs share packings: one per (size, L) and seed; the material study's own E and μ do not
 // make new packings (a packing is made with the study's material).
 TEST_F(Reference, SharesThirtyPackings) {
   std::set<std::string> packings, packing_kinds;
@@ -139,13 +141,96 @@ TEST_F(Reference, SpotChecks) {
   EXPECT_EQ(e.breakage.internal_cohesion, 250e3);
   EXPECT_EQ(e.packing.size_class, "small");
 
-  const auto* slippery = find(campaign(), "material/friction_particle=0.25/friction_wall=0.25");
-  ASSERT_NE(slippery, nullptr);
-  const rubble::ShearRunParams f = engine_of(*slippery);
-  EXPECT_EQ(f.engine.friction_particle, 0.25);
-  EXPECT_EQ(f.engine.friction_wall, 0.25);
+  const auto* weak = find(campaign(), "material/friction=0.25");
+  ASSERT_NE(weak, nullptr);
+  const rubble::ShearRunParams f = engine_of(*weak);
+  EXPECT_EQ(f.breakage.internal_friction, 0.25);
+  EXPECT_EQ(f.engine.friction_particle, 0.3);
+  EXPECT_EQ(f.engine.friction_wall, 0.3);
   EXPECT_EQ(f.engine.youngs_modulus, 1e9);
-  ASSERT_NE(find(campaign(), "material/friction_particle=0.5/friction_wall=0.5"), nullptr);
+  ASSERT_NE(find(campaign(), "material/friction=0.5"), nullptr);
+}
+
+// The engine parameters of a configuration as (JSON pointer, value) pairs of its canonical JSON.
+std::map<std::string, nlohmann::json> flat_parameters(const rubble::v1::Configuration& c) {
+  const nlohmann::json flat = nlohmann::json::parse(rubble::to_canonical_json(engine_of(c))).flatten();
+  std::map<std::string, nlohmann::json> out;
+  for (auto it = flat.begin(); it != flat.end(); ++it) out.emplace(it.key(), it.value());
+  return out;
+}
+
+// The fields (JSON pointers) in which two configurations' engine parameters differ.
+std::set<std::string> differing_fields(const rubble::v1::Configuration& a, const rubble::v1::Configuration& b) {
+  const auto x = flat_parameters(a), y = flat_parameters(b);
+  std::set<std::string> out;
+  for (const auto& [k, v] : x)
+    if (!y.count(k) || y.at(k) != v) out.insert(k);
+  for (const auto& [k, v] : y)
+    if (!x.count(k)) out.insert(k);
+  return out;
+}
+
+// SPEC.md section 8's material set: the reference configuration (small, P = 5.75 kPa, c = 250 kPa,
+// of the strength set) with one change each, the internal friction μ of the breakage criterion
+// (section 4.6) at 0.25 and 0.50, and E = 10 GPa (with its own Δt); the contact friction μ_c stays
+// 0.3 in all three.
+TEST_F(Reference, MaterialSetChangesOneFieldOfTheReference) {
+  const auto& c = campaign();
+  EXPECT_EQ(c.spec.configurations_size(), 79);
+  EXPECT_EQ(c.spec.packing_seeds_size(), 5);
+  EXPECT_EQ(c.runs(), 395u);
+  EXPECT_EQ(static_cast<std::size_t>(c.spec.configurations_size()) * static_cast<std::size_t>(c.spec.packing_seeds_size()),
+            c.runs());
+
+  const auto* reference = find(c, "strength/size=small/pressure=5750/cohesion=250000");
+  ASSERT_NE(reference, nullptr);
+  const rubble::ShearRunParams ref = engine_of(*reference);
+  ASSERT_EQ(ref.packing.size_class, "small");
+  ASSERT_EQ(ref.confining_pressure, 5750.0);
+  ASSERT_EQ(ref.breakage.internal_cohesion, 250e3);
+
+  std::vector<const rubble::v1::Configuration*> material;
+  for (const auto& conf : c.spec.configurations())
+    if (conf.group() == "material") material.push_back(&conf);
+  ASSERT_EQ(material.size(), 3u);
+
+  std::multiset<std::string> changes;  // "field=value" of each configuration's one change
+  for (const auto* m : material) {
+    const rubble::ShearRunParams p = engine_of(*m);
+    EXPECT_EQ(p.packing.size_class, "small") << m->name();
+    EXPECT_EQ(p.confining_pressure, 5750.0) << m->name();
+    EXPECT_EQ(p.breakage.internal_cohesion, 250e3) << m->name();
+    // μ_c, particle-particle and particle-wall, is the reference's (and SPEC.md section 7's).
+    EXPECT_EQ(p.engine.friction_particle, ref.engine.friction_particle) << m->name();
+    EXPECT_EQ(p.engine.friction_wall, ref.engine.friction_wall) << m->name();
+    EXPECT_EQ(p.engine.friction_particle, 0.3) << m->name();
+    EXPECT_EQ(p.engine.friction_wall, 0.3) << m->name();
+    // Packings are shared with the reference (a packing is made with the study's material).
+    EXPECT_EQ(rubble::to_canonical_json(p.packing), rubble::to_canonical_json(ref.packing)) << m->name();
+
+    std::set<std::string> fields = differing_fields(*reference, *m);
+    // The E case's own time step (and the preset label it makes custom) come with its one change.
+    const bool stiff = fields.count("/engine/youngs_modulus") > 0;
+    if (stiff) {
+      EXPECT_EQ(p.fidelity.time_step, 4e-6) << m->name();
+      EXPECT_EQ(p.fidelity.preset, "paper+custom") << m->name();
+      for (auto it = fields.begin(); it != fields.end();) {
+        const bool time_step = it->size() >= 10 && it->compare(it->size() - 10, 10, "/time_step") == 0;
+        it = time_step || *it == "/fidelity/preset" ? fields.erase(it) : std::next(it);
+      }
+    }
+    ASSERT_EQ(fields.size(), 1u) << m->name() << " differs from " << reference->name() << " in "
+                                 << ::testing::PrintToString(fields);
+    const std::string field = *fields.begin();
+    const nlohmann::json value = flat_parameters(*m).at(field);
+    changes.insert(field + "=" + value.dump());
+    if (field == "/breakage/internal_friction") {
+      EXPECT_EQ(p.breakage.internal_friction, value.get<double>()) << m->name();
+    }
+  }
+  const std::multiset<std::string> expected = {"/breakage/internal_friction=0.25", "/breakage/internal_friction=0.5",
+                                               "/engine/youngs_modulus=10000000000.0"};
+  EXPECT_EQ(changes, expected) << ::testing::PrintToString(changes);
 }
 
 TEST(Demo, IsSmall) {
