@@ -246,7 +246,7 @@ double longest_failing_line(double sum_of_magnitudes, double resultant, double t
 
 FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
                                  std::span<const Load> loads, const BreakageParams& p,
-                                 const FragmentPredicate& admissible) {
+                                 const FragmentPredicate& admissible, double original_width) {
   FailureSearch out;
   if (!p.enabled() || loads.size() < 2) return out;
   if (!(thickness > 0.0) || !std::isfinite(thickness)) require_positive("thickness", thickness, "m");
@@ -318,7 +318,8 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   std::vector<Failing> failing;  // allocates only when something fails
   const double parent_area = area(omega);
   const double min_area = p.min_fragment_area_fraction * parent_area;
-  const double min_width = p.min_fragment_width_fraction * longest_edge(omega);
+  const double min_width =
+      p.min_fragment_width_fraction * (original_width > 0.0 ? original_width : longest_edge(omega));
   // The filter lets borderline values through to the exact decision on the split.
   const double sliver_filter = min_area * (1.0 - 1e-6);
   const double width_filter = min_width * (1.0 - 1e-6);

@@ -82,6 +82,7 @@ std::uint32_t World<Mode>::add_particle(const Shape& world_shape, double thickne
   const auto i = static_cast<std::uint32_t>(index);
   set_particle_shape(i, world_shape, velocity, angular_velocity,
                      params_.density * thickness * area(world_shape), 0);
+  original_width_[i] = longest_edge_[i];
   rebuild_requested_ = true;
   if (initialized_) check_time_step();
   return i;
@@ -99,6 +100,7 @@ void World<Mode>::grow_particle_arrays(double thickness) {
   mass_.emplace_back();
   inv_mass_.emplace_back();
   gravity_scale_.push_back(1.0);
+  original_width_.push_back(0.0);
   inertia_.emplace_back();
   inv_inertia_.emplace_back();
   thickness_.push_back(thickness);
@@ -661,10 +663,15 @@ void World<Mode>::accumulate_forces() {
   // Fixed order: the sorted pair list.
   double depth = 0.0;
   int active = 0;
-  for (const ContactPair<Mode>& p : pairs_) {
+  deepest_pair_ = -1;
+  for (std::size_t k = 0; k < pairs_.size(); ++k) {
+    const ContactPair<Mode>& p = pairs_[k];
     if (!p.active) continue;
     ++active;
-    depth = std::max(depth, p.volume / p.contact_area);
+    if (const double d = p.volume / p.contact_area; !(d <= depth)) {
+      depth = d;
+      deepest_pair_ = static_cast<int>(k);
+    }
     const Vec& f = p.force;
     force_[p.i] -= f;
     torque_[p.i] -= Mode::moment(p.point - position_[p.i], f);
@@ -781,8 +788,9 @@ void World<Mode>::breakage_pass() {
       }
       return true;
     };
-    FailureSearch r = refuse_small ? find_failure_plane(world_shape_[i], t, loads, breakage_, admissible)
-                                   : find_failure_plane(world_shape_[i], t, loads, breakage_);
+    FailureSearch r = find_failure_plane(world_shape_[i], t, loads, breakage_,
+                                         refuse_small ? FragmentPredicate(admissible) : FragmentPredicate{},
+                                         original_width_[i]);
     checks.fetch_add(1, relaxed);
     candidates.fetch_add(static_cast<std::uint64_t>(r.evaluated), relaxed);
     refused.fetch_add(static_cast<std::uint64_t>(r.rejected), relaxed);
@@ -876,6 +884,7 @@ bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& a
   set_particle_shape(j, append, Mode::point_velocity(vp, wp, c_append - xp), wp, m_append, generation);
   // A mass-scaled parent's fragments keep its ratio of weight to inertia.
   gravity_scale_[j] = gravity_scale_[i];
+  original_width_[j] = original_width_[i];
   fit_fragment_to_time_step(i);
   fit_fragment_to_time_step(j);
 
@@ -909,6 +918,19 @@ bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& a
 
 // ---------------------------------------------------------------------------------------------
 // Diagnostics
+
+template <class Mode>
+std::string World<Mode>::describe_deepest_contact() const {
+  if (deepest_pair_ < 0 || static_cast<std::size_t>(deepest_pair_) >= pairs_.size()) return "no contact";
+  const ContactPair<Mode>& p = pairs_[static_cast<std::size_t>(deepest_pair_)];
+  auto particle = [&](std::uint32_t i) {
+    return fmt::format("particle {} (generation {}, area {:.4g} mm^2, inertia/true mass {:.3g})", id_[i],
+                       generation_[i], 1e6 * area(body_shape_[i]), 1.0 / gravity_scale_[i]);
+  };
+  return fmt::format("between {} and {}: overlap {:.4g} mm^3 over a contact area of {:.4g} mm^2", particle(p.i),
+                     p.with_boundary() ? fmt::format("'{}'", boundaries_[p.boundary()].name) : particle(p.j),
+                     1e9 * p.volume, 1e6 * p.contact_area);
+}
 
 template <class Mode>
 double World<Mode>::kinetic_energy() const {
@@ -961,7 +983,7 @@ std::uint64_t World<Mode>::state_hash() const {
 template <class Mode>
 std::size_t World<Mode>::memory_bytes() const {
   return bytes_of(position_) + bytes_of(orientation_) + bytes_of(velocity_) + bytes_of(angular_velocity_) +
-         bytes_of(force_) + bytes_of(torque_) + bytes_of(mass_) + bytes_of(inv_mass_) + bytes_of(gravity_scale_) + bytes_of(inertia_) +
+         bytes_of(force_) + bytes_of(torque_) + bytes_of(mass_) + bytes_of(inv_mass_) + bytes_of(gravity_scale_) + bytes_of(original_width_) + bytes_of(inertia_) +
          bytes_of(inv_inertia_) + bytes_of(thickness_) + bytes_of(length_scale_) + bytes_of(radius_) + bytes_of(longest_edge_) +
          bytes_of(body_shape_) + bytes_of(world_shape_) + bytes_of(box_) + bytes_of(ref_position_) +
          bytes_of(ref_orientation_) + bytes_of(id_) + bytes_of(generation_) + bytes_of(pairs_) +

@@ -19,6 +19,13 @@ Knobs (each changes one value of `paper`, at the breakable cohesion only):
                            equivalent diameter
   breakage_check_interval  steps between breakage checks
   mesh_spacing             boundary mesh spacing of the breakage check, fraction of w
+  fragment_time_step       what a fragment too small for Δt gets: paper's mass_scaling against
+                           adaptive (exact) and refuse (the rule before «7»)
+
+The converged reference (--reference, on by default): `paper` at half its time step with the
+adaptive fragment step, at the breakable cohesion, so that the error of `paper` itself is
+measured: its row "converged (paper, dt/2, adaptive)" is reported against paper like the
+others, and paper's own error against it is the same number with the opposite sign.
 
 Output in --out (default out/trade-study): runs/ (run files, packings and HDF5 results, reused
 on a second call with the same arguments), trade_study.csv (one row per variant and statistic),
@@ -26,7 +33,8 @@ trade_study_cost.csv (one row per variant), the printed table, and error_vs_cost
 
   /usr/bin/python3 tests/bench/trade_study.py [--seeds 1,2,3,4,5] [--max-shear 0.03] [--jobs 2]
         [--size small] [--pressure 5750] [--cohesions 250e3,inf] [--presets paper,fast,draft,smoke]
-        [--knobs time_step_fraction,shear_rate,breakage_check_interval,mesh_spacing | none]
+        [--knobs time_step_fraction,shear_rate,breakage_check_interval,mesh_spacing,fragment_time_step | none]
+        [--no-reference]
 """
 import argparse
 import concurrent.futures
@@ -48,6 +56,7 @@ KNOB_VALUES = {
     "shear_rate": [0.05, 0.2],
     "breakage_check_interval": [5, 20],
     "mesh_spacing": [0.1, 0.2],
+    "fragment_time_step": ["adaptive", "refuse"],
 }
 STATISTICS = [
     # (summary attribute, label, unit)
@@ -64,10 +73,24 @@ def toml_float(x):
     return "inf" if math.isinf(x) else repr(float(x))
 
 
+def knob_text(knob, value):
+    if isinstance(value, str):
+        return f'"{value}"'
+    return str(int(value)) if knob == "breakage_check_interval" else repr(float(value))
+
+
+def value_label(value):
+    return value if isinstance(value, str) else f"{value:g}"
+
+
 class Variant:
-    def __init__(self, name, study, cohesion, preset="paper", knob=None, value=None):
+    def __init__(self, name, study, cohesion, preset="paper", knob=None, value=None, overrides=None):
         self.name, self.study, self.cohesion = name, study, cohesion
         self.preset, self.knob, self.value = preset, knob, value
+        # {fidelity key: TOML text}: the knob's value, or several for the converged reference
+        self.overrides = dict(overrides or {})
+        if knob is not None:
+            self.overrides[knob] = knob_text(knob, value)
 
     def key(self):
         c = "inf" if math.isinf(self.cohesion) else f"{self.cohesion:g}"
@@ -83,7 +106,12 @@ def variants(args):
     for knob in args.knobs:
         for c in breakable[:1]:
             for v in KNOB_VALUES[knob]:
-                out.append(Variant(f"paper {knob}={v:g}", knob, c, knob=knob, value=v))
+                out.append(Variant(f"paper {knob}={value_label(v)}", knob, c, knob=knob, value=v))
+    if args.reference:
+        for c in breakable[:1]:
+            out.append(Variant("converged (paper, dt/2, adaptive)", "reference", c,
+                               overrides={"time_step": repr(args.paper_time_step / 2.0),
+                                          "fragment_time_step": '"adaptive"'}))
     return out
 
 
@@ -95,9 +123,8 @@ def run_file(args, seed, variant):
     lines.append(f"[breakage]\ncohesion = {toml_float(variant.cohesion)}\n")
     lines.append(f"[loading]\npressure = {toml_float(args.pressure)}\n")
     fid = [f'[fidelity]\npreset = "{variant.preset}"', f"max_shear_displacement = {args.max_shear!r}"]
-    if variant.knob is not None:
-        v = variant.value
-        fid.append(f"{variant.knob} = {int(v) if variant.knob == 'breakage_check_interval' else repr(float(v))}")
+    for key, text in variant.overrides.items():
+        fid.append(f"{key} = {text}")
     lines.append("\n".join(fid) + "\n")
     lines.append(f"[analysis]\nwindow = {args.max_shear!r}\n")
     return "\n".join(lines)
@@ -142,6 +169,16 @@ def shear(args, seed, variant, packing, runs):
                    critical_time_step=float(s["critical_time_step"]),
                    shear_rate=float(json.loads(m["fidelity"])["shear_rate"]))
     return row
+
+
+def paper_time_step(sim):
+    """paper's Δt, s, as `rubble-sim presets` lists it (the presets are data, not a copy here)."""
+    out = subprocess.run([sim, "presets"], capture_output=True, text=True, check=True).stdout
+    for line in out.splitlines():
+        words = line.split()
+        if words and words[0] == "paper":
+            return float(words[words.index("dt") + 1])
+    raise RuntimeError("rubble-sim presets does not list paper")
 
 
 def mean_se(xs):
@@ -241,7 +278,8 @@ def plot(out, acc):
     stats = [label for _, label, _ in STATISTICS]
     fig, axes = plt.subplots(1, len(stats), figsize=(4 * len(stats), 4), sharex=True)
     markers = {"preset": "o", "time_step_fraction": "s", "shear_rate": "^",
-               "breakage_check_interval": "D", "mesh_spacing": "v"}
+               "breakage_check_interval": "D", "mesh_spacing": "v", "fragment_time_step": "P",
+               "reference": "*"}
     for ax, stat in zip(axes, stats):
         rows = [a for a in acc if a["statistic"] == stat and a["variant"] != "paper"
                 and math.isfinite(a["relative_error"])]
@@ -288,6 +326,8 @@ def main():
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--box-height", type=float, default=0.4, help="H for the inertial number, m")
     ap.add_argument("--density", type=float, default=917.0, help="ρ for the inertial number, kg/m³")
+    ap.add_argument("--no-reference", dest="reference", action="store_false",
+                    help="skip the converged reference (paper at dt/2 with the adaptive fragment step)")
     args = ap.parse_args()
     try:
         args.seeds = [int(s) for s in args.seeds.split(",") if s]
@@ -306,6 +346,7 @@ def main():
     if not args.pressure > 0.0:
         ap.error(f"--pressure = {args.pressure} Pa: must be > 0")
 
+    args.paper_time_step = paper_time_step(args.sim)
     runs = os.path.join(args.out, "runs")
     os.makedirs(runs, exist_ok=True)
     vs = variants(args)
@@ -314,7 +355,7 @@ def main():
         packings = dict(zip(args.seeds, pool.map(lambda s: make_packing(args, s, runs), args.seeds)))
         print(f"packings: {len(packings)} ({time.time() - t0:.0f} s)", flush=True)
         # Most expensive first so that the pool ends evenly.
-        jobs = sorted(((v, s) for v in vs for s in args.seeds), key=lambda vs_: vs_[0].preset != "paper" or vs_[0].knob is not None)
+        jobs = sorted(((v, s) for v in vs for s in args.seeds), key=lambda vs_: vs_[0].preset != "paper" or bool(vs_[0].overrides))
         futures = {pool.submit(shear, args, s, v, packings[s], runs): (v, s) for v, s in jobs}
         results = {v.key(): [None] * len(args.seeds) for v in vs}
         failed = {}
@@ -333,7 +374,7 @@ def main():
             results[v.key()][args.seeds.index(s)] = row
             print(f"[{done}/{len(futures)}] {v.key()} seed {s}: {row['wall']:.1f} s"
                   f" ({time.time() - t0:.0f} s elapsed)", flush=True)
-    if any(v.preset == "paper" and v.knob is None and v.key() in failed for v in vs):
+    if any(v.study == "preset" and v.preset == "paper" and v.key() in failed for v in vs):
         print("the paper reference itself failed: no table", file=sys.stderr)
         return 1
     vs = [v for v in vs if v.key() not in failed]

@@ -33,7 +33,8 @@ from trade_study import slug  # noqa: E402  (the study's file names; the numbers
 STATS = {"S_mean": "mean_shear_force", "S_max": "max_shear_force", "tauR_mean": "mean_shear_resistance",
          "tauR_max": "max_shear_strength", "breakage": "breakage_events"}
 ARGS = ["--size", "large", "--seeds", "1,2", "--max-shear", "0.006", "--presets", "paper,smoke",
-        "--knobs", "shear_rate", "--cohesions", "100e3,inf", "--jobs", "2"]
+        "--knobs", "shear_rate,fragment_time_step", "--cohesions", "100e3,inf", "--jobs", "2"]
+REFERENCE = "converged (paper, dt/2, adaptive)"
 
 
 def study(sim, out, *extra):
@@ -89,7 +90,9 @@ def main():
             cost = list(csv.DictReader(f))
         variants = {(r["variant"], float(r["cohesion_Pa"])) for r in cost}
         expected = {("paper", 100e3), ("smoke", 100e3), ("paper", math.inf), ("smoke", math.inf),
-                    ("paper shear_rate=0.05", 100e3), ("paper shear_rate=0.2", 100e3)}
+                    ("paper shear_rate=0.05", 100e3), ("paper shear_rate=0.2", 100e3),
+                    ("paper fragment_time_step=adaptive", 100e3), ("paper fragment_time_step=refuse", 100e3),
+                    (REFERENCE, 100e3)}
         assert variants == expected, variants
         assert len(acc) == len(expected) * len(STATS), len(acc)
 
@@ -105,7 +108,8 @@ def main():
                     preset = m["preset"]
                     preset = preset.decode() if isinstance(preset, bytes) else preset
                     # δ_max (and the window) are shortened for the study: every run is "+custom".
-                    assert preset == variant.split()[0] + "+custom", (path, preset)
+                    base = "paper" if variant == REFERENCE else variant.split()[0]
+                    assert preset == base + "+custom", (path, preset)
                     rows.append((s, m))
             return rows
 
@@ -143,6 +147,18 @@ def main():
                       "I at 10 x paper's rate")
             checked += 1
         print(f"{checked} rows of the two CSVs recomputed from the runs' HDF5 files")
+
+        # The fragment time-step variants and the converged reference ran what they say.
+        def rule(s):
+            r = s["fragment_time_step"]
+            return r.decode() if isinstance(r, bytes) else str(r)
+        for (s, _), (ps, _) in zip(summaries(REFERENCE, 100e3), summaries("paper", 100e3)):
+            assert rule(s) == "adaptive" and rule(ps) == "mass_scaling", (rule(s), rule(ps))
+            close(s["time_step"], 0.5 * float(ps["time_step"]), "the reference's time step")
+            assert float(s["fragment_added_mass"]) == 0.0
+        for s, _ in summaries("paper fragment_time_step=refuse", 100e3):
+            assert rule(s) == "refuse" and float(s["fragment_added_mass"]) == 0.0
+        print("the reference runs paper at dt/2 with the adaptive step; the refuse variant refuses")
 
         # A second call reuses every run and writes the same numbers.
         before = {n: os.path.getmtime(os.path.join(runs, n)) for n in os.listdir(runs) if n.endswith(".h5")}

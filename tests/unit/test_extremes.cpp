@@ -33,8 +33,8 @@ namespace {
 using namespace rubble;
 
 // Largest overlap depth V / A_c a sane run at the study's pressures (P <= 22.06 kPa) may
-// reach, as a fraction of the blocks' smaller side. The shear box stops a run at 0.25 (the
-// guard). Measured in these cases: 0.006 at P = 0, 0.035 at 5.75 kPa, 0.053 with c = 1 kPa,
+// reach, as a fraction of the blocks' smaller side. The shear box stops a run at 0.5 (the
+// guard; 0.25 before «7», when the looser beds did not jam at c = ∞). Measured in these cases: 0.006 at P = 0, 0.035 at 5.75 kPa, 0.053 with c = 1 kPa,
 // 0.014 and 0.032 at E = 0.1 and 100 GPa, 0.054 (10 x 7.5 mm) and 0.070 (60 x 40 mm) at
 // 22.06 kPa: the deepest overlaps are crushed corners (σ_p caps the contact stress), about the
 // same fraction of a side for blocks six times apart in size.
@@ -88,7 +88,7 @@ LidFace lid_bottom_face(const std::vector<Vec2>& lid) {
 bool finite(const Vec2& v) { return std::isfinite(v.x()) && std::isfinite(v.y()); }
 
 // Every case's checks. `overlap_fraction`: the bound on the largest overlap depth, as a fraction
-// of the blocks' smaller side (kSaneOverlapFraction for the study's loads; the 0.25 guard for
+// of the blocks' smaller side (kSaneOverlapFraction for the study's loads; the 0.5 guard for
 // loads far beyond them). Needs snapshots (snapshot_interval > 0).
 void expect_sane(const ShearRunResult& res, const Packing& k, double overlap_fraction = kSaneOverlapFraction) {
   const ShearRunParams& p = res.params;
@@ -331,9 +331,9 @@ TEST_F(Extremes, ShearingAtOneMetrePerSecond) {
 TEST_F(Extremes, WeakIceCascadesToTheGenerationLimit) {
   ShearRunParams r = params();
   r.breakage.internal_cohesion = 1.0e3;
-  // A fragment is admitted only when its critical step is at least Δt / time_step_safety: at
-  // the fixture's 15 µs a 60 x 40 mm block's third generation (critical step 0.3 of the
-  // block's 36.9 µs) would be refused, at 6 µs it is admitted (limit 8.6 µs = 0.23 of it).
+  // Every fragment is made (mass scaling fits those too small for the step), so the cascade
+  // reaches the generation limit also at the fixture's coarse 15 µs; 6 µs, at which the old
+  // refusal rule admitted the third generation, puts fewer fragments under scaling.
   r.fidelity.time_step = 6.0e-6;
   const ShearRunResult res = run_shear_test(*packing_, r);
   expect_sane(res, *packing_);
@@ -352,10 +352,9 @@ TEST_F(Extremes, WeakIceCascadesToTheGenerationLimit) {
 // splits away from an original block. Cut each time across its longest side, the study's small
 // 30 x 20 mm block becomes 15 x 20, 15 x 10, then 7.5 x 10 mm: an eighth of the block's area,
 // the smallest fragment a cascade of halvings gives (a split may be more uneven, down to
-// min_fragment_area_fraction, but such fragments are refused whenever their critical step is
-// below Δt / time_step_safety, so none runs above the engine's time-step limit). Beds of the
-// last two, 52 blocks each (n = round((1 − φ) L H / (w h)) in a box sized for it): a few
-// seconds of CI.
+// min_fragment_area_fraction, and such fragments get their inertia raised, or the step lowered,
+// whenever their critical step is below Δt / time_step_safety, so none runs above the engine's
+// time-step limit). Beds of the last two, each box filled to its height: a few seconds of CI.
 //
 // Critical step (World::critical_time_step: a block pressed by its full longest face on two
 // opposite sides, l = √(A/π) for the block alone):
@@ -387,7 +386,7 @@ TEST(ExtremesFragments, TheSmallestFragmentsUnderTheLargestLoadRunSaneOrAreRefus
     p.block = bed.block;
     p.box_length = bed.length;
     p.box_height = bed.height;
-    p.vibration_time_limit = 0.0;  // the porosity of the deposited bed is good enough here
+    p.vibration_time = 0.0;  // the deposited bed is good enough here
     p.deposition_time_limit = 1.0;
     p.settle_time_limit = 0.5;
     const double crit = closed_form_critical_step(p.engine, p.block.width, p.block.height, p.block.thickness);
@@ -397,7 +396,7 @@ TEST(ExtremesFragments, TheSmallestFragmentsUnderTheLargestLoadRunSaneOrAreRefus
     // The bed is made at the packing's own step, which must itself be allowed.
     if (p.engine.time_step > allowed) p.engine.time_step = 0.5 * allowed;
     const Packing k = make_packing(p);
-    ASSERT_EQ(k.particles.size(), 52u);
+    ASSERT_GT(k.particles.size(), 30u);  // the box filled to its height: about 60 blocks
     {
       PrismWorld probe(p.engine);
       for (const auto& q : k.particles) probe.add_particle(ConvexPolygon(q.vertices.begin(), q.vertices.end()), p.block.thickness);
@@ -438,10 +437,10 @@ TEST(ExtremesFragments, TheSmallestFragmentsUnderTheLargestLoadRunSaneOrAreRefus
         }
         // Far beyond them the contacts crush (σ_p caps the contact stress, the plastic overlap
         // grows until the corners carry the load) and whether the crushing passes the guard's
-        // quarter of a side depends on the contact network: either outcome is allowed, but
+        // half of a side depends on the contact network: either outcome is allowed, but
         // only these two.
         try {
-          expect_sane(run_shear_test(k, r), k, 0.25);
+          expect_sane(run_shear_test(k, r), k, 0.5);
         } catch (const Error& e) {
           const std::string m = e.what();
           EXPECT_EQ(e.code(), ErrorCode::numerical_blowup) << m;

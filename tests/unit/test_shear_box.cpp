@@ -520,11 +520,13 @@ TEST_F(ShearBox, CancellationStopsTheRun) {
 }
 
 TEST(ShearBoxLength, TheBoxLengthStudyUsesTheSameScene) {
-  // L = 1.2 m (L / w = 20 for the large blocks): twice the blocks, the same code path.
-  PackingParams p = large_packing(3, 0.35);
+  // L = 1.2 m (L / w = 20 for the large blocks): twice the blocks, the same code path, the box
+  // filled to its height.
+  PackingParams p = large_packing(3);
   p.box_length = 1.2;
   const Packing k = make_packing(p);
-  EXPECT_EQ(k.particles.size(), 130u);
+  EXPECT_GT(k.particles.size(), 130u);
+  EXPECT_NEAR(k.surface_height, 0.4, 0.04);
   ShearRunParams r;
   r.packing = p;
   r.fidelity = fast_fidelity(0.01);

@@ -33,7 +33,8 @@
 //                   admissibility is decided before F): a candidate is admissible when both
 //                   fragments are valid (polygon.hpp validation_error), each above
 //                   min_fragment_area_fraction of the parent's area and at least
-//                   min_fragment_width_fraction * w wide, and the caller's predicate
+//                   min_fragment_width_fraction * (the original block's w) wide, and the
+//                   caller's predicate
 //                   accepts them (the World's `refuse` time-step rule, when chosen). A failing
 //                   line that would cut a sliver is dropped at once by an area filter (counted in
 //                   `slivers`); the others are tried in decreasing F (ties: lower load index, then
@@ -101,12 +102,15 @@ struct BreakageParams {
   // produce it is not admissible. 2 % of a 60 x 40 mm block is 48 mm^2 (e.g. 60 x 0.8 mm):
   // far below the eighth of a block that the generation limit allows, far above round-off.
   double min_fragment_area_fraction = 0.02;  // 1
-  // A fragment narrower than this fraction of the parent's w (its smallest width across, the
-  // least extent over its edges' normals) is a sliver too: a needle a fraction of a millimetre
-  // thick cannot stay a body of its own under contact overlaps of a millimetre (it is engulfed
-  // by a neighbour). 5 % of w, the shortest admissible cut: 3 mm for a large block, 1.5 mm
-  // for a small one.
-  double min_fragment_width_fraction = 0.05; // 1
+  // A fragment narrower than this fraction of its ORIGINAL block's w (its smallest width
+  // across, the least extent over its edges' normals) is a sliver too. The contact law keeps
+  // overlaps of up to 1-2 mm under the study's loads (σ_p caps the force, the plastic volume
+  // grows): a piece not much wider than that is engulfed by its neighbour and the run blows up
+  // (measured: a 1.4 mm^2 third-generation chip cut off 2 % at a time). Relative to the original
+  // block, not the parent, so that a cascade of corner chips cannot shrink the threshold with
+  // the pieces. 10 %: 6 mm for a large block, 3 mm for a small one; the generation limit's
+  // halvings (15 x 10 mm pieces of a small block) are far above it.
+  double min_fragment_width_fraction = 0.1; // 1
   int generation_limit = 3;                  // a particle breaks while generation < limit
   int check_interval = 1;                    // steps between checks
 
@@ -184,9 +188,11 @@ struct FailureSearch {
 // The failure check of one particle (SPEC.md section 4.3-4.7). `omega` valid, counter-clockwise;
 // `thickness` t in m. Does no work (evaluated == 0) when breakage is disabled or there are fewer
 // than two loads. Throws Error(numerical_blowup) if a load is not finite.
+// `original_width`: w of the particle's original block (its generation-0 ancestor), m, the
+// reference of min_fragment_width_fraction; 0: Omega's own w.
 FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
                                  std::span<const Load> loads, const BreakageParams& p,
-                                 const FragmentPredicate& admissible = {});
+                                 const FragmentPredicate& admissible = {}, double original_width = 0.0);
 
 // Smallest width of a convex polygon: the least extent across the normal of any edge, m.
 double polygon_width(const ConvexPolygon& p);

@@ -258,6 +258,8 @@ class World {
   // Weight of particle i over its inertial mass' weight: 1, below 1 for a mass-scaled fragment.
   double gravity_scale(std::uint32_t i) const { return gravity_scale_.at(i); }
   double max_overlap_depth() const noexcept { return max_depth_; }  // V / A_c of the last step, m
+  // The contact of the largest V / A_c of the last step, in words (for error messages).
+  std::string describe_deepest_contact() const;
   int active_contacts() const noexcept { return active_contacts_; }
   // FNV-1a of the bit patterns of every particle's pose and velocity and the lid states.
   std::uint64_t state_hash() const;
@@ -302,6 +304,7 @@ class World {
   std::vector<typename Mode::Torque> torque_;
   std::vector<double> mass_, inv_mass_;
   std::vector<double> gravity_scale_;  // true mass / inertial mass (1 unless mass-scaled)
+  std::vector<double> original_width_;  // w of the original block a particle comes from, m
   std::vector<typename Mode::Inertia> inertia_, inv_inertia_;
   std::vector<double> thickness_, length_scale_, radius_;
   std::vector<Shape> body_shape_, world_shape_;
@@ -325,6 +328,7 @@ class World {
   double skin_ = 0.0;
 
   double max_depth_ = 0.0;
+  int deepest_pair_ = -1;
   int active_contacts_ = 0;
 
   BreakageParams breakage_;
