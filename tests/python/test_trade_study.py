@@ -140,9 +140,14 @@ def main():
             close(r["particle_steps"], ps, f"{variant} particle steps")
             close(r["work_ratio"], sum(float(s["particle_steps"]) for s, _ in ref) / ps, f"{variant} work")
             close(r["speedup"], sum(float(mm["wall_time"]) for _, mm in ref) / wall, f"{variant} speedup")
-            # A faster shearing rate needs fewer steps for the same δ_max.
+            # A faster shearing rate needs fewer steps for the same δ_max: 10 x fewer shearing
+            # steps (release and consolidation, before shearing, are the same for both).
             if variant == "paper shear_rate=0.2":
-                assert float(r["work_ratio"]) > 1.5, r
+                assert float(r["work_ratio"]) > 1.1, r
+                for (s, _), (ps, _) in zip(rows, ref):
+                    shearing = float(s["steps"]) - float(s["shear_start_time"]) / float(s["time_step"])
+                    paper_shearing = float(ps["steps"]) - float(ps["shear_start_time"]) / float(ps["time_step"])
+                    close(paper_shearing / shearing, 10.0, "shearing steps at 10 x paper's rate", rel=0.02)
                 close(r["inertial_number"], 10 * float([q for q in cost if q["variant"] == "paper"][0]["inertial_number"]),
                       "I at 10 x paper's rate")
             checked += 1
