@@ -8,6 +8,7 @@ find_package(gRPC CONFIG REQUIRED)
 add_library(rubble_service STATIC
   src/db.cpp
   src/status.cpp
+  src/run_states.cpp
   src/store.cpp
   src/submission.cpp
   src/analysis.cpp

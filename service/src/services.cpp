@@ -17,6 +17,7 @@
 
 #include "analysis.hpp"
 #include "result_check.hpp"
+#include "run_states.hpp"
 #include "db.hpp"
 #include "rubble/sha256.hpp"
 #include "status.hpp"

@@ -19,6 +19,7 @@
 #include <sqlite3.h>
 
 #include "db.hpp"
+#include "run_states.hpp"
 #include "rubble/h5io.hpp"
 #include "status.hpp"
 
@@ -44,26 +45,15 @@ void set_timestamp(google::protobuf::Timestamp* t, std::int64_t ms) {
   t->set_nanos(static_cast<std::int32_t>(rem * 1000000));
 }
 
-const char* state_name(v1::RunState s) {
-  switch (s) {
-    case v1::RUN_STATE_WAITING: return "WAITING";
-    case v1::RUN_STATE_QUEUED: return "QUEUED";
-    case v1::RUN_STATE_RUNNING: return "RUNNING";
-    case v1::RUN_STATE_SUCCEEDED: return "SUCCEEDED";
-    case v1::RUN_STATE_FAILED: return "FAILED";
-    case v1::RUN_STATE_CANCELLED: return "CANCELLED";
-    default: return "UNSPECIFIED";
-  }
-}
-
 namespace {
 
-constexpr int kWaiting = v1::RUN_STATE_WAITING;
-constexpr int kQueued = v1::RUN_STATE_QUEUED;
-constexpr int kRunning = v1::RUN_STATE_RUNNING;
-constexpr int kSucceeded = v1::RUN_STATE_SUCCEEDED;
-constexpr int kFailed = v1::RUN_STATE_FAILED;
-constexpr int kCancelled = v1::RUN_STATE_CANCELLED;
+// States by name; every change of a run's state is a move_run(s) of run_states.hpp.
+constexpr v1::RunState kWaiting = v1::RUN_STATE_WAITING;
+constexpr v1::RunState kQueued = v1::RUN_STATE_QUEUED;
+constexpr v1::RunState kRunning = v1::RUN_STATE_RUNNING;
+constexpr v1::RunState kSucceeded = v1::RUN_STATE_SUCCEEDED;
+constexpr v1::RunState kFailed = v1::RUN_STATE_FAILED;
+constexpr v1::RunState kCancelled = v1::RUN_STATE_CANCELLED;
 constexpr int kPacking = v1::JOB_KIND_PACKING;
 constexpr int kShear = v1::JOB_KIND_SHEAR;
 
@@ -136,9 +126,9 @@ CREATE TABLE runs(
 );
 -- Partial indexes: each holds only the rows in the state it serves, so a state change touches
 -- few index pages.
-CREATE INDEX runs_queue ON runs(kind, priority DESC, seq) WHERE state = 2;
-CREATE INDEX runs_expiry ON runs(lease_expires) WHERE state = 3;
-CREATE INDEX runs_waiting ON runs(packing_id) WHERE state = 1;
+CREATE INDEX runs_queue ON runs(kind, priority DESC, seq) WHERE state = )sql" SQL_QUEUED R"sql(;
+CREATE INDEX runs_expiry ON runs(lease_expires) WHERE state = )sql" SQL_RUNNING R"sql(;
+CREATE INDEX runs_waiting ON runs(packing_id) WHERE state = )sql" SQL_WAITING R"sql(;
 CREATE INDEX runs_lease ON runs(lease_id) WHERE lease_id IS NOT NULL;
 CREATE TABLE campaign_runs(
   link          INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -330,7 +320,7 @@ void add_event(Db& db, const std::string& run_id, std::int64_t now, const char* 
 
 struct LeaseRow {
   bool found = false;
-  int state = 0;
+  v1::RunState state = v1::RUN_STATE_UNSPECIFIED;
   int kind = 0;
   int attempts = 0;
   int max_attempts = 0;
@@ -354,7 +344,7 @@ LeaseRow load_lease_row(Db& db, const std::string& run_id) {
       run_id);
   if (q.step()) {
     row.found = true;
-    row.state = q.i32(0);
+    row.state = static_cast<v1::RunState>(q.i32(0));
     row.kind = q.i32(1);
     row.attempts = q.i32(2);
     row.max_attempts = q.i32(3);
@@ -379,7 +369,7 @@ LeaseRow require_lease(Db& db, const std::string& run_id, const std::string& lea
     throw ServiceError(StatusCode::ABORTED,
                        fmt::format("stale lease: run {} is {} and no longer held by this lease (it "
                                    "expired or the run was requeued); drop the run",
-                                   run_id, state_name(static_cast<v1::RunState>(row.state))));
+                                   run_id, state_name(row.state)));
   }
   // Expired is expired, whether or not the once-a-second sweep has requeued the run yet.
   if (row.lease_expires < now_ms())
@@ -746,22 +736,18 @@ v1::Campaign Store::campaign_locked(Db& db, const std::string& id) {
   return c;
 }
 
-bool Store::reopen_locked(const std::string& run_id, int from_a, int from_b, int to, const std::string& error,
+bool Store::reopen_locked(const std::string& run_id, v1::RunState from, v1::RunState to, const std::string& error,
                           std::optional<std::int64_t> finished) {
-  db_->query(
-         "UPDATE runs SET state = ?2, attempts = 0, error = ?3, cancel_requested = 0, finished = ?4 "
-         "WHERE id = ?1 AND state IN (?5, ?6)",
-         run_id, to, error, finished, from_a, from_b)
-      .run();
-  return db_->changes() > 0;
+  return move_run(*db_, run_id, from, to, "attempts = 0, error = ?2, cancel_requested = 0, finished = ?3", error,
+                  finished);
 }
 
-void Store::revive_for_submission_locked(const std::string& run_id, int to, const std::string& error,
+void Store::revive_for_submission_locked(const std::string& run_id, v1::RunState to, const std::string& error,
                                          std::optional<std::int64_t> finished, int priority,
                                          const std::string& campaign_id, std::int64_t now) {
-  if (reopen_locked(run_id, kCancelled, kCancelled, to, error, finished))
+  if (reopen_locked(run_id, kCancelled, to, error, finished))
     add_event(*db_, run_id, now, "retried",
-              fmt::format("was CANCELLED; now {}: campaign {} wants it", state_name(static_cast<v1::RunState>(to)),
+              fmt::format("was CANCELLED; now {}: campaign {} wants it", state_name(to),
                           campaign_id));
   db_->query("UPDATE runs SET cancel_requested = 0 WHERE id = ?1 AND state = ?2", run_id, kRunning).run();
   db_->query("UPDATE runs SET priority = MAX(priority, ?2) WHERE id = ?1", run_id, priority).run();
@@ -874,7 +860,7 @@ SubmitOutcome Store::submit(const NewCampaign& nc) {
     } timer{batch_start, longest_batch_us, batches};
     Transaction t(*db_);
     struct PackingState {
-      int state;
+      v1::RunState state;
       std::string error;
     };
     std::unordered_map<std::string, PackingState> packing_state;
@@ -886,6 +872,7 @@ SubmitOutcome Store::submit(const NewCampaign& nc) {
       if (k < nc.packings.size()) {
         // Packings: new ones QUEUED; cancelled ones revived (this campaign wants them).
         const NewRun& p = nc.packings[k];
+        require_transition(v1::RUN_STATE_UNSPECIFIED, kQueued);
         db_->query(
                "INSERT OR IGNORE INTO runs(id, kind, parameters_json, packing_seed, priority, state, "
                "max_attempts, created) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
@@ -908,10 +895,10 @@ SubmitOutcome Store::submit(const NewCampaign& nc) {
         if (!q.step())
           throw ServiceError(StatusCode::INTERNAL,
                              fmt::format("shear run {} refers to packing {}, which is not stored", r.id, r.packing_id));
-        it = packing_state.emplace(r.packing_id, PackingState{q.i32(0), q.text(1)}).first;
+        it = packing_state.emplace(r.packing_id, PackingState{static_cast<v1::RunState>(q.i32(0)), q.text(1)}).first;
       }
       const PackingState& ps = it->second;
-      int state = kWaiting;
+      v1::RunState state = kWaiting;
       std::string error;
       std::optional<std::int64_t> finished;
       if (ps.state == kSucceeded) {
@@ -925,6 +912,7 @@ SubmitOutcome Store::submit(const NewCampaign& nc) {
         error = fmt::format("packing {} was cancelled", r.packing_id);
         finished = now;
       }
+      require_transition(v1::RUN_STATE_UNSPECIFIED, state);
       db_->query(
              "INSERT OR IGNORE INTO runs(id, kind, parameters_json, packing_seed, packing_id, priority, "
              "state, max_attempts, error, created, finished) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
@@ -988,9 +976,9 @@ void Store::cancel_locked(const std::string& run_id, std::int64_t now) {
   LeaseRow row = load_lease_row(*db_, run_id);
   if (!row.found) return;
   if (row.state == kWaiting || row.state == kQueued) {
-    db_->query("UPDATE runs SET state = ?2, finished = ?3 WHERE id = ?1", run_id, kCancelled, now).run();
+    move_run(*db_, run_id, row.state, kCancelled, "finished = ?2", now);
     add_event(*db_, run_id, now, "cancelled",
-              fmt::format("cancelled by request while {}", state_name(static_cast<v1::RunState>(row.state))));
+              fmt::format("cancelled by request while {}", state_name(row.state)));
     if (row.kind == kPacking) finish_packing_locked(run_id, v1::RUN_STATE_CANCELLED, "", now);
   } else if (row.state == kRunning) {
     db_->query("UPDATE runs SET cancel_requested = 1 WHERE id = ?1", run_id).run();
@@ -1026,10 +1014,10 @@ bool Store::requeue_locked(const std::string& run_id, std::int64_t now, const st
                            std::vector<std::string>& out) {
   const LeaseRow row = load_lease_row(*db_, run_id);
   if (!row.found || (row.state != kFailed && row.state != kCancelled)) return false;
-  int to = kQueued;
+  v1::RunState to = kQueued;
   std::string note;
   if (row.kind == kShear && !row.packing_id.empty()) {
-    int packing = load_lease_row(*db_, row.packing_id).state;
+    v1::RunState packing = load_lease_row(*db_, row.packing_id).state;
     if (packing == kFailed || packing == kCancelled) {
       requeue_locked(row.packing_id, now, fmt::format("{}: the packing of run {}", why, run_id), out);
       packing = load_lease_row(*db_, row.packing_id).state;
@@ -1037,13 +1025,12 @@ bool Store::requeue_locked(const std::string& run_id, std::int64_t now, const st
     if (packing != kSucceeded) {
       to = kWaiting;
       note = fmt::format(", waiting for packing {} ({})", row.packing_id,
-                         state_name(static_cast<v1::RunState>(packing)));
+                         state_name(packing));
     }
   }
-  if (!reopen_locked(run_id, kFailed, kCancelled, to, "", std::nullopt)) return false;
+  if (!reopen_locked(run_id, row.state, to, "", std::nullopt)) return false;
   add_event(*db_, run_id, now, "retried",
-            fmt::format("was {}; now {}{} ({})", state_name(static_cast<v1::RunState>(row.state)),
-                        state_name(static_cast<v1::RunState>(to)), note, why));
+            fmt::format("was {}; now {}{} ({})", state_name(row.state), state_name(to), note, why));
   out.push_back(run_id);
   return true;
 }
@@ -1059,7 +1046,7 @@ RetryOutcome Store::retry(const std::string& run_id, const std::string& campaign
     if (row.state != kFailed && row.state != kCancelled)
       throw ServiceError(StatusCode::FAILED_PRECONDITION,
                          fmt::format("run {} is {}: only FAILED and CANCELLED runs can be retried", run_id,
-                                     state_name(static_cast<v1::RunState>(row.state))));
+                                     state_name(row.state)));
     requeue_locked(run_id, now, "rubble retry --run", out.run_ids);
     t.commit();
     spdlog::info("run {} retried: {} runs requeued", run_id, out.run_ids.size());
@@ -1273,7 +1260,7 @@ ArtifactInfo Store::artifact(const std::string& run_id) {
 void Store::finish_packing_locked(const std::string& packing_id, v1::RunState state,
                                   const std::string& error, std::int64_t now) {
   if (state == v1::RUN_STATE_SUCCEEDED) {
-    db_->query("UPDATE runs SET state = ?2 WHERE packing_id = ?1 AND state = " SQL_WAITING, packing_id, kQueued).run();
+    move_runs(*db_, kWaiting, kQueued, "", "packing_id = ?1", packing_id);
     return;
   }
   const char* event = nullptr;
@@ -1292,9 +1279,7 @@ void Store::finish_packing_locked(const std::string& packing_id, v1::RunState st
          "WHERE packing_id = ?1 AND state = " SQL_WAITING,
          packing_id, now, event, clip_utf8(why, kMaxEventDetail, " [...]"))
       .run();
-  db_->query("UPDATE runs SET state = ?2, error = ?3, finished = ?4 WHERE packing_id = ?1 AND state = " SQL_WAITING,
-             packing_id, static_cast<int>(state), why, now)
-      .run();
+  move_runs(*db_, kWaiting, state, "error = ?2, finished = ?3", "packing_id = ?1", packing_id, why, now);
 }
 
 int Store::sweep_locked(std::int64_t now) {
@@ -1316,9 +1301,7 @@ int Store::sweep_locked(std::int64_t now) {
   for (const Expired& e : expired) {
     const std::string who = fmt::format("worker {}, attempt {} of {}", e.worker, e.attempts, e.max_attempts);
     if (e.cancel) {
-      db_->query("UPDATE runs SET state = ?2, lease_id = NULL, lease_expires = NULL, finished = ?3 WHERE id = ?1",
-                 e.id, kCancelled, now)
-          .run();
+      move_run(*db_, e.id, kRunning, kCancelled, "lease_id = NULL, lease_expires = NULL, finished = ?2", now);
       add_event(*db_, e.id, now, "lease_expired", who + ": CANCELLED");
       add_event(*db_, e.id, now, "cancelled", "its lease expired after a cancel request");
       if (e.kind == kPacking) finish_packing_locked(e.id, v1::RUN_STATE_CANCELLED, "", now);
@@ -1326,17 +1309,14 @@ int Store::sweep_locked(std::int64_t now) {
     } else if (e.attempts >= e.max_attempts) {
       const std::string error = clip(fmt::format("lease expired after {} attempts; last error: {}", e.attempts,
                                                  e.error.empty() ? "none" : e.error));
-      db_->query(
-             "UPDATE runs SET state = ?2, lease_id = NULL, lease_expires = NULL, error = ?3, finished = ?4 WHERE id = ?1",
-             e.id, kFailed, error, now)
-          .run();
+      move_run(*db_, e.id, kRunning, kFailed, "lease_id = NULL, lease_expires = NULL, error = ?2, finished = ?3", error,
+               now);
       add_event(*db_, e.id, now, "lease_expired", who + ": FAILED");
       add_event(*db_, e.id, now, "failed", error);
       if (e.kind == kPacking) finish_packing_locked(e.id, v1::RUN_STATE_FAILED, error, now);
       spdlog::warn("run {}: lease of {} expired, attempts exhausted ({}): FAILED", e.id, e.worker, e.attempts);
     } else {
-      db_->query("UPDATE runs SET state = ?2, lease_id = NULL, lease_expires = NULL WHERE id = ?1", e.id, kQueued)
-          .run();
+      move_run(*db_, e.id, kRunning, kQueued, "lease_id = NULL, lease_expires = NULL");
       add_event(*db_, e.id, now, "lease_expired", who + ": requeued");
       spdlog::info("run {}: lease of {} expired (attempt {} of {}): requeued", e.id, e.worker, e.attempts,
                    e.max_attempts);
@@ -1397,11 +1377,11 @@ LeaseOutcome Store::lease(const std::string& worker, const std::vector<v1::JobKi
   }
   out.lease_id = random_hex128();
   out.expires_ms = now + std::int64_t{options_.lease_seconds} * 1000;
-  db_->query(
-         "UPDATE runs SET state = ?2, attempts = attempts + 1, lease_id = ?3, lease_expires = ?4, worker = ?5, "
-         "started = ?6, progress_pb = NULL, cancel_requested = 0 WHERE id = ?1",
-         best_id, kRunning, out.lease_id, out.expires_ms, worker, now)
-      .run();
+  if (!move_run(*db_, best_id, kQueued, kRunning,
+                "attempts = attempts + 1, lease_id = ?2, lease_expires = ?3, worker = ?4, started = ?5, "
+                "progress_pb = NULL, cancel_requested = 0",
+                out.lease_id, out.expires_ms, worker, now))
+    throw ServiceError(StatusCode::INTERNAL, "the run chosen for a lease is no longer queued");
   auto q = db_->query("SELECT kind, parameters_json, packing_seed, COALESCE(packing_id, ''), attempts FROM runs WHERE id = ?1",
                       best_id);
   if (!q.step()) throw ServiceError(StatusCode::INTERNAL, "leased run vanished");
@@ -1519,13 +1499,11 @@ bool Store::complete(const std::string& run_id, const std::string& lease_id, v1:
     row = require_lease(*db_, run_id, lease_id);
     check_result(result, static_cast<v1::JobKind>(row.kind));
     if (result.worker().empty()) result.set_worker(row.worker);
-    db_->query(
-           "UPDATE runs SET state = ?2, result_pb = ?3, artifact_path = ?4, artifact_size = ?5, "
-           "artifact_sha256 = ?6, finished = ?7, lease_id = NULL, lease_expires = NULL, error = '', "
-           "completed_lease = ?8 WHERE id = ?1",
-           run_id, kSucceeded, Blob{result.SerializeAsString()}, relative.string(),
-           static_cast<std::int64_t>(result.artifact_size()), result.artifact_sha256(), now, lease_id)
-        .run();
+    move_run(*db_, run_id, kRunning, kSucceeded,
+             "result_pb = ?2, artifact_path = ?3, artifact_size = ?4, artifact_sha256 = ?5, finished = ?6, "
+             "lease_id = NULL, lease_expires = NULL, error = '', completed_lease = ?7",
+             Blob{result.SerializeAsString()}, relative.string(), static_cast<std::int64_t>(result.artifact_size()),
+             result.artifact_sha256(), now, lease_id);
     add_event(*db_, run_id, now, "succeeded", fmt::format("worker {}", row.worker));
     if (row.kind == kPacking) finish_packing_locked(run_id, v1::RUN_STATE_SUCCEEDED, "", now);
     t.commit();
@@ -1583,10 +1561,8 @@ v1::RunState Store::fail(const std::string& run_id, const std::string& lease_id,
     state = v1::RUN_STATE_FAILED;
   }
   const bool final_state = state != v1::RUN_STATE_QUEUED;
-  db_->query(
-         "UPDATE runs SET state = ?2, error = ?3, lease_id = NULL, lease_expires = NULL, finished = ?4 WHERE id = ?1",
-         run_id, static_cast<int>(state), err, final_state ? std::optional<std::int64_t>(now) : std::nullopt)
-      .run();
+  move_run(*db_, run_id, kRunning, state, "error = ?2, lease_id = NULL, lease_expires = NULL, finished = ?3", err,
+           final_state ? std::optional<std::int64_t>(now) : std::nullopt);
   add_event(*db_, run_id, now, "failed", err);
   if (state == v1::RUN_STATE_CANCELLED) add_event(*db_, run_id, now, "cancelled", "it failed after a cancel request");
   if (row.kind == kPacking && final_state) finish_packing_locked(run_id, state, err, now);
@@ -1603,20 +1579,13 @@ v1::RunState Store::release(const std::string& run_id, const std::string& lease_
   v1::RunState state;
   if (row.cancel_requested) {
     state = v1::RUN_STATE_CANCELLED;
-    db_->query(
-           "UPDATE runs SET state = ?2, lease_id = NULL, lease_expires = NULL, attempts = MAX(attempts - 1, 0), "
-           "finished = ?3 WHERE id = ?1",
-           run_id, kCancelled, now)
-        .run();
+    move_run(*db_, run_id, kRunning, kCancelled,
+             "lease_id = NULL, lease_expires = NULL, attempts = MAX(attempts - 1, 0), finished = ?2", now);
     add_event(*db_, run_id, now, "cancelled", "released after a cancel request");
     if (row.kind == kPacking) finish_packing_locked(run_id, state, "", now);
   } else {
     state = v1::RUN_STATE_QUEUED;
-    db_->query(
-           "UPDATE runs SET state = ?2, lease_id = NULL, lease_expires = NULL, attempts = MAX(attempts - 1, 0) "
-           "WHERE id = ?1",
-           run_id, kQueued)
-        .run();
+    move_run(*db_, run_id, kRunning, kQueued, "lease_id = NULL, lease_expires = NULL, attempts = MAX(attempts - 1, 0)");
   }
   t.commit();
   return state;

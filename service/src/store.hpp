@@ -311,13 +311,13 @@ class Store {
   void finish_packing_locked(const std::string& packing_id, v1::RunState state,
                              const std::string& error, std::int64_t now);
   void cancel_locked(const std::string& run_id, std::int64_t now);
-  // The one "reopen a finished run" step: when the run is in state `from_a` or `from_b`, sets
-  // state = `to`, attempts = 0, error, finished, cancel_requested = 0; true when it did.
-  bool reopen_locked(const std::string& run_id, int from_a, int from_b, int to, const std::string& error,
+  // The one "reopen a finished run" step: when the run is in state `from` (FAILED or CANCELLED),
+  // moves it to `to` with attempts = 0, error, finished, cancel_requested = 0; true when it did.
+  bool reopen_locked(const std::string& run_id, v1::RunState from, v1::RunState to, const std::string& error,
                      std::optional<std::int64_t> finished);
   // A submission wants run `run_id`: a CANCELLED run is reopened into `to`, a RUNNING one loses
   // its cancel request, and its priority is raised to `priority`.
-  void revive_for_submission_locked(const std::string& run_id, int to, const std::string& error,
+  void revive_for_submission_locked(const std::string& run_id, v1::RunState to, const std::string& error,
                                     std::optional<std::int64_t> finished, int priority,
                                     const std::string& campaign_id, std::int64_t now);
   // retry() of one run (and its packing), appending to `out`; false when not FAILED/CANCELLED.
@@ -353,6 +353,5 @@ class Store {
 
 std::int64_t now_ms();
 void set_timestamp(google::protobuf::Timestamp* t, std::int64_t ms);
-const char* state_name(v1::RunState s);
 
 }  // namespace rubble::service
