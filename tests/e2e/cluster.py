@@ -1,18 +1,17 @@
 """What the end-to-end tests share: a real rubble-server on 127.0.0.1 with fresh tokens, real
 rubble-worker processes and the `rubble` client, in one temporary directory per test
-(`Cluster`), and the runner of a test file's tests (`run_tests`). Every process a Cluster
-starts is stopped by `stop()`, whatever happens.
+(`Cluster`), and what a test file gives tests/harness.py (`flags`, `setup`, `fixture`): each
+test_* function is called as test(cluster) with a new Cluster in its own temporary directory
+(kept with --keep or when the test fails). Every process a Cluster starts is stopped by
+`stop()`, whatever happens.
 """
-import argparse
+import contextlib
 import json
 import os
 import re
-import shutil
 import signal
 import subprocess
-import tempfile
 import time
-import traceback
 
 ARGS = None  # the command line of the test file: --server, --worker, --client, --stubs, --keep
 CLIENT_TOKEN = "client-secret-e2e"
@@ -153,40 +152,33 @@ def wait_for(predicate, timeout, what, interval=0.1):
         time.sleep(interval)
 
 
-
-def run_tests(tests, make_cluster=Cluster, stubs_required=False):
-    """Runs the selected tests of a file (all, or those named on the command line), each with a
-    fresh Cluster in its own temporary directory (kept with --keep or when the test fails)."""
-    global ARGS
-    p = argparse.ArgumentParser()
+def flags(p, stubs_required=False):
+    """The command line of an end-to-end test file."""
     for flag in ("--server", "--worker", "--client"):
         p.add_argument(flag, required=True)
     # The generated Python stubs of the contract (build/proto/python), for tests that check the
     # client's output against the RPCs themselves.
     p.add_argument("--stubs", required=stubs_required)
     p.add_argument("--keep", action="store_true", help="keep the temporary directories")
-    p.add_argument("tests", nargs="*")
-    ARGS = p.parse_args()
-    selected = [t for t in tests if not ARGS.tests or t.__name__ in ARGS.tests]
-    failed = []
-    for test in selected:
-        tmp = tempfile.mkdtemp(prefix=f"rubble-e2e-{test.__name__}-")
+
+
+def setup(args):
+    global ARGS
+    ARGS = args
+
+
+def fixture(make_cluster=Cluster):
+    """The harness fixture of a test file: (a new make_cluster(tmp),), stopped after the test;
+    the last lines of its processes' logs are shown when the test fails."""
+    @contextlib.contextmanager
+    def cluster_of(test, tmp):
         cluster = make_cluster(tmp)
-        start = time.monotonic()
         try:
-            test(cluster)
-            print(f"ok    {test.__name__} ({time.monotonic() - start:.1f} s)", flush=True)
-        except Exception:
-            failed.append(test.__name__)
-            print(f"FAIL  {test.__name__} ({time.monotonic() - start:.1f} s)\n{traceback.format_exc()}", flush=True)
+            yield (cluster,)
+        except BaseException:
             for name, _, _ in cluster.procs:
-                print(f"---- {name}.log (last lines)\n" + "\n".join(cluster.log(name).splitlines()[-30:]))
+                print(f"---- {name}.log (last lines)\n" + "\n".join(cluster.log(name).splitlines()[-30:]), flush=True)
+            raise
         finally:
             cluster.stop()
-            if ARGS.keep or test.__name__ in failed:
-                print(f"      files kept in {tmp}")
-            else:
-                shutil.rmtree(tmp, ignore_errors=True)
-    print(f"{len(selected) - len(failed)} of {len(selected)} passed")
-    return 1 if failed else 0
-
+    return cluster_of

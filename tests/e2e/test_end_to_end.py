@@ -15,7 +15,7 @@ engine, and the `rubble` client driving them as a user would.
 
 Run with Debian's /usr/bin/python3 (h5py, grpcio):
   test_end_to_end.py --server rubble-server --worker rubble-worker --client rubble
-                     [--stubs DIR] [--keep] [TEST ...]
+                     [--stubs DIR] [--keep] [-k TEST ...]
 Every process started here is stopped at the end, whatever happens.
 """
 import json
@@ -25,8 +25,10 @@ import signal
 import subprocess
 import sys
 
-import cluster as e2e  # Cluster, wait_for, run_tests: tests/e2e/cluster.py
-from cluster import wait_for
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import cluster as e2e  # noqa: E402  (Cluster, wait_for, the fixture: tests/e2e/cluster.py)
+from cluster import wait_for  # noqa: E402
 
 LEASE_SECONDS = 3
 
@@ -248,8 +250,6 @@ def test_cancel(cluster):
     assert cluster.procs[-1][1].poll() is None, cluster.log("wd")
 
 
-TESTS = [test_basic, test_kill9, test_sigterm, test_stale_lease, test_cancel, test_tls]
-
-
 if __name__ == "__main__":
-    sys.exit(e2e.run_tests(TESTS, make_cluster=lambda tmp: e2e.Cluster(tmp, lease_seconds=LEASE_SECONDS)))
+    harness.main(e2e.flags, setup=e2e.setup, keep_failed=True,
+                 fixture=e2e.fixture(lambda tmp: e2e.Cluster(tmp, lease_seconds=LEASE_SECONDS)))

@@ -37,7 +37,9 @@ import sys
 import time
 import xml.etree.ElementTree as ET
 
-import cluster as e2e  # Cluster, run_tests: tests/e2e/cluster.py
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import cluster as e2e  # noqa: E402  (Cluster, the fixture: tests/e2e/cluster.py)
 
 CAMPAIGN = """
 name = "e2e-report"
@@ -588,8 +590,6 @@ def test_report(cluster):
     assert a2.SerializeToString(deterministic=True) == a.SerializeToString(deterministic=True)
 
 
-TESTS = [test_report]
-
-
 if __name__ == "__main__":
-    sys.exit(e2e.run_tests(TESTS, make_cluster=ReportCluster, stubs_required=True))
+    harness.main(lambda p: e2e.flags(p, stubs_required=True), setup=e2e.setup, keep_failed=True,
+                 fixture=e2e.fixture(ReportCluster))

@@ -9,16 +9,16 @@ a real server rarely takes on purpose.
   unreachable    no server -> the worker retries, then exits 5 after --give-up-seconds
 
 Run with Debian's /usr/bin/python3:
-  test_worker_protocol.py --worker rubble-worker --stubs DIR [TEST ...]
+  test_worker_protocol.py --worker rubble-worker --stubs DIR [-k TEST ...]
 """
-import argparse
 import os
 import subprocess
 import sys
-import tempfile
 import time
-import traceback
 from concurrent import futures
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
 
 ARGS = None
 grpc = pb = rpc = None
@@ -143,31 +143,16 @@ def test_unreachable(tmp):
     assert "giving up" in r.stderr and "127.0.0.1:1" in r.stderr, r.stderr
 
 
-TESTS = [test_failures, test_unauthenticated, test_unreachable]
-
-
-def main():
-    global ARGS
-    p = argparse.ArgumentParser()
+def flags(p):
     p.add_argument("--worker", required=True)
     p.add_argument("--stubs", required=True)
-    p.add_argument("tests", nargs="*")
-    ARGS = p.parse_args()
+
+
+def setup(args):
+    global ARGS
+    ARGS = args
     load_stubs(ARGS.stubs)
-    selected = [t for t in TESTS if not ARGS.tests or t.__name__ in ARGS.tests]
-    failed = 0
-    for test in selected:
-        with tempfile.TemporaryDirectory(prefix=f"rubble-{test.__name__}-") as tmp:
-            start = time.monotonic()
-            try:
-                test(tmp)
-                print(f"ok    {test.__name__} ({time.monotonic() - start:.1f} s)", flush=True)
-            except Exception:
-                failed += 1
-                print(f"FAIL  {test.__name__}\n{traceback.format_exc()}", flush=True)
-    print(f"{len(selected) - failed} of {len(selected)} passed")
-    return 1 if failed else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    harness.main(flags, setup=setup)

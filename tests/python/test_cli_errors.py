@@ -9,16 +9,19 @@ For each bad run file, `rubble-sim shear` (and `pack` for some) must
 Also: `rubble-sim presets` lists the presets, `--help` works, an unknown --preset and an
 unreadable run file are refused.
 
-Plain script (no pytest): prints each check, exits 0 when all pass.
+Prints each check; exits 0 when all pass (tests/harness.py: -k TEST runs some of the tests).
     /usr/bin/python3 tests/python/test_cli_errors.py --sim build/rubble-sim
 """
-import argparse
 import os
 import re
 import subprocess
 import sys
 import tempfile
 
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+
+SIM = None  # the rubble-sim executable (--sim)
 TIMEOUT = 120  # s; a refused file must fail before any simulation starts, so this is generous
 
 # (name, run file text, subcommands to try, substrings stderr must contain)
@@ -66,6 +69,10 @@ class Checks:
                 print("       " + detail.strip().replace("\n", "\n       "))
             self.failures.append(what)
         return condition
+
+    def all_passed(self):
+        """Fails the test when a check failed (after every check has been printed)."""
+        assert not self.failures, f"{len(self.failures)} check(s) failed: " + "; ".join(self.failures)
 
 
 def run(cmd):
@@ -143,35 +150,44 @@ def check_presets_and_help(checks, sim):
         checks.check(sub in r.stdout, f"usage mentions {sub!r}", detail)
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sim", required=True, help="path to the rubble-sim executable")
-    args = parser.parse_args()
-    sim = os.path.abspath(args.sim)
-    if not os.access(sim, os.X_OK):
-        print(f"rubble-sim not found or not executable: {sim}")
-        return 1
-
+def test_presets_and_help(tmp):
     checks = Checks()
-    with tempfile.TemporaryDirectory(prefix="rubble_cli_errors_") as workdir:
-        check_presets_and_help(checks, sim)
-        for name, text, subs, expected in BAD_FILES:
-            for sub in subs:
-                check_refused(checks, sim, workdir, name, text, sub, expected)
-        # The command line's --preset is checked like the file's [fidelity] preset.
-        check_refused(checks, sim, workdir, "unknown --preset", "", "shear", ["turbo"],
-                      extra_args=["--preset", "turbo"])
-        check_existing_output_untouched(checks, sim, workdir)
-        check_unreadable_file(checks, sim, workdir)
+    check_presets_and_help(checks, SIM)
+    checks.all_passed()
 
-    if checks.failures:
-        print(f"\n{len(checks.failures)} check(s) failed:")
-        for f in checks.failures:
-            print(f"  {f}")
-        return 1
-    print("\nall checks passed")
-    return 0
+
+def test_bad_files_refused(tmp):
+    checks = Checks()
+    for name, text, subs, expected in BAD_FILES:
+        for sub in subs:
+            check_refused(checks, SIM, tmp, name, text, sub, expected)
+    # The command line's --preset is checked like the file's [fidelity] preset.
+    check_refused(checks, SIM, tmp, "unknown --preset", "", "shear", ["turbo"], extra_args=["--preset", "turbo"])
+    checks.all_passed()
+
+
+def test_existing_output_untouched(tmp):
+    checks = Checks()
+    check_existing_output_untouched(checks, SIM, tmp)
+    checks.all_passed()
+
+
+def test_unreadable_file(tmp):
+    checks = Checks()
+    check_unreadable_file(checks, SIM, tmp)
+    checks.all_passed()
+
+
+def flags(p):
+    p.add_argument("--sim", required=True, help="path to the rubble-sim executable")
+
+
+def setup(args):
+    global SIM
+    SIM = os.path.abspath(args.sim)
+    if not os.access(SIM, os.X_OK):
+        sys.exit(f"rubble-sim not found or not executable: {SIM}")
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    harness.main(flags, setup=setup)

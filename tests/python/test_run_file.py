@@ -3,18 +3,21 @@
 as a user would (h5py, and VTK's XDMF readers for the .xdmf), and compare `rubble-sim summary
 --json` with the file's /summary.
 
-    /usr/bin/python3 tests/python/test_run_file.py --sim build/rubble-sim [--keep DIR] [--no-vtk]
+    /usr/bin/python3 tests/python/test_run_file.py --sim build/rubble-sim [--keep DIR] [--no-vtk] [-k TEST]
 """
-import argparse
+import contextlib
 import json
 import math
 import os
 import subprocess
 import sys
-import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import check_run_file  # noqa: E402
+import harness  # noqa: E402  (tests/harness.py)
+
+ARGS = None  # --sim, --keep DIR, --no-vtk
 
 RUN_TOML = """\
 [particles]
@@ -34,8 +37,16 @@ REQUIRED_IN_JSON = ("window", "sample_count", "mean_shear_force", "max_shear_for
                     "initial_particles", "final_particles")
 
 
-class Failure(Exception):
-    pass
+class Failure(AssertionError):
+    """A check that failed (a test failure, not an error)."""
+
+
+def checked(check, *args, **kwargs):
+    """Calls one of check_run_file's checks; its CheckError is a Failure."""
+    try:
+        return check(*args, **kwargs)
+    except check_run_file.CheckError as e:
+        raise Failure(str(e)) from e
 
 
 def run(sim, args, cwd, timeout=540):
@@ -114,7 +125,7 @@ def check_summary_json(report, result):
 
 
 def check_packing(path):
-    meta = check_run_file.check_packing_file(path)
+    meta = checked(check_run_file.check_packing_file, path)
     if meta["particle_count"] != meta["particle_rows"]:
         raise Failure(f"{path}: particle_count {meta['particle_count']} but vertex_offset has "
                       f"{meta['particle_rows']} + 1 entries")
@@ -165,56 +176,63 @@ def check_foreign_file_is_refused(sim, work):
         raise Failure(f"`summary {path}` failed without naming the file and the format: {p.stderr.strip()}")
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sim", required=True, help="path of rubble-sim")
-    parser.add_argument("--keep", help="work in this directory and keep the files")
-    parser.add_argument("--no-vtk", action="store_true", help="skip the VTK read of the XDMF")
-    args = parser.parse_args()
-    sim = os.path.abspath(args.sim)
+def test_run_file(work):
+    sim = ARGS.sim
+    with open(os.path.join(work, "run.toml"), "w") as f:
+        f.write(RUN_TOML)
+    run(sim, ["pack", "run.toml", "-o", "packing.h5"], work)
+    packing = check_packing(os.path.join(work, "packing.h5"))
+    print(f"packing.h5: {packing['particle_count']} particles, porosity {packing['porosity']:.4f}, "
+          f"surface at {packing['surface_height']:.4f} m")
 
-    with tempfile.TemporaryDirectory(prefix="rubble_run_file_") as tmp:
-        work = os.path.abspath(args.keep) if args.keep else tmp
-        os.makedirs(work, exist_ok=True)
-        with open(os.path.join(work, "run.toml"), "w") as f:
-            f.write(RUN_TOML)
-        try:
-            run(sim, ["pack", "run.toml", "-o", "packing.h5"], work)
-            packing = check_packing(os.path.join(work, "packing.h5"))
-            print(f"packing.h5: {packing['particle_count']} particles, porosity {packing['porosity']:.4f}, "
-                  f"surface at {packing['surface_height']:.4f} m")
+    p = run(sim, ["shear", "run.toml", "--packing", "packing.h5", "-o", "run.h5"], work)
+    check_time_step_warning(p.stderr, os.path.join(work, "run.h5"))
+    leftovers = sorted(n for n in os.listdir(work) if n.endswith(".tmp"))
+    if leftovers:
+        raise Failure(f"temporary files left beside the outputs: {leftovers}")
+    result = checked(check_run_file.check_run_file, os.path.join(work, "run.h5"), vtk=not ARGS.no_vtk)
+    if not result["snapshots"]:
+        raise Failure("run.h5 has no snapshots although snapshot_interval = 0.01 m")
+    print(f"run.h5: {result['samples']} samples, {result['breakage_count']} breakage events, "
+          f"{len(result['snapshots'])} snapshots; XDMF read by "
+          f"{', '.join(result['xdmf_readers']) or 'no VTK reader (--no-vtk)'}")
 
-            p = run(sim, ["shear", "run.toml", "--packing", "packing.h5", "-o", "run.h5"], work)
-            check_time_step_warning(p.stderr, os.path.join(work, "run.h5"))
-            leftovers = sorted(n for n in os.listdir(work) if n.endswith(".tmp"))
-            if leftovers:
-                raise Failure(f"temporary files left beside the outputs: {leftovers}")
-            result = check_run_file.check_run_file(os.path.join(work, "run.h5"), vtk=not args.no_vtk)
-            if not result["snapshots"]:
-                raise Failure("run.h5 has no snapshots although snapshot_interval = 0.01 m")
-            print(f"run.h5: {result['samples']} samples, {result['breakage_count']} breakage events, "
-                  f"{len(result['snapshots'])} snapshots; XDMF read by "
-                  f"{', '.join(result['xdmf_readers']) or 'no VTK reader (--no-vtk)'}")
+    p = run(sim, ["summary", "run.h5", "--json"], work)
+    try:
+        report = json.loads(p.stdout)
+    except ValueError as e:
+        raise Failure(f"summary --json did not print JSON ({e}):\n{p.stdout[:2000]}")
+    check_summary_json(report, result)
+    print("summary --json agrees with /summary")
 
-            p = run(sim, ["summary", "run.h5", "--json"], work)
-            try:
-                report = json.loads(p.stdout)
-            except ValueError as e:
-                raise Failure(f"summary --json did not print JSON ({e}):\n{p.stdout[:2000]}")
-            check_summary_json(report, result)
-            print("summary --json agrees with /summary")
+    check_reload_is_bit_identical(sim, work)
+    print("a run from the saved packing equals, bit for bit, one that packs in memory")
 
-            check_reload_is_bit_identical(sim, work)
-            print("a run from the saved packing equals, bit for bit, one that packs in memory")
 
-            check_foreign_file_is_refused(sim, work)
-            print("a foreign HDF5 file is refused with its name")
-        except (Failure, check_run_file.CheckError, subprocess.TimeoutExpired) as e:
-            print(f"FAILED: {e}", file=sys.stderr)
-            return 1
-    print("OK: run file end to end")
-    return 0
+def test_foreign_file_is_refused(work):
+    check_foreign_file_is_refused(ARGS.sim, work)
+    print("a foreign HDF5 file is refused with its name")
+
+
+def flags(p):
+    p.add_argument("--sim", required=True, help="path of rubble-sim")
+    p.add_argument("--keep", help="work in this directory and keep the files")
+    p.add_argument("--no-vtk", action="store_true", help="skip the VTK read of the XDMF")
+
+
+def setup(args):
+    global ARGS
+    ARGS = args
+    ARGS.sim = os.path.abspath(ARGS.sim)
+
+
+@contextlib.contextmanager
+def work_dir(test, tmp):
+    """The directory a test works in: --keep DIR, or the harness's temporary directory."""
+    work = os.path.abspath(ARGS.keep) if ARGS.keep else tmp
+    os.makedirs(work, exist_ok=True)
+    yield (work,)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    harness.main(flags, setup=setup, fixture=work_dir)

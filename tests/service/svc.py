@@ -1,12 +1,18 @@
 """Helpers of the service tests: a real rubble-server on 127.0.0.1 (port 0 + --port-file, own data
 directory), stubs from the generated Python modules, fake workers that lease and complete jobs
-with small dummy artifacts, and a tiny test runner. No mocks of the server.
+with small dummy artifacts, and the fixture the test files give tests/harness.py. No mocks of
+the server.
 
 Run with Debian's /usr/bin/python3 (grpcio, protobuf). Every test file takes
   --server PATH   the rubble-server binary
   --stubs DIR     the directory holding rubble/v1/rubble_pb2*.py
+  --keep          keep the temporary directories
+and ends with `harness.main(svc.flags, setup=svc.setup, fixture=svc.fixture)`: each test_*
+function is called as test(tmp, servers) with a fresh temporary directory and a list in which
+it puts the Server objects it starts (new_server does); they are stopped after the test.
 """
 import argparse
+import contextlib
 import hashlib
 import json
 import math
@@ -15,9 +21,7 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
-import traceback
 
 ARGS = None
 pb = None
@@ -25,22 +29,52 @@ rpc = None
 grpc = None
 
 
-def parse_args(extra=None):
-    """Parses the common flags and imports grpc and the stubs (module globals pb, rpc, grpc)."""
-    global ARGS, pb, rpc, grpc
-    p = argparse.ArgumentParser()
+def flags(p):
+    """The command-line flags of every service test file."""
     p.add_argument("--server", required=True)
     p.add_argument("--stubs", required=True)
     p.add_argument("--keep", action="store_true", help="keep temporary directories")
-    p.add_argument("tests", nargs="*", help="run only these test functions")
-    if extra:
-        extra(p)
-    ARGS = p.parse_args()
+
+
+def setup(args):
+    """Keeps the arguments (ARGS) and imports grpc and the stubs (module globals pb, rpc, grpc)."""
+    global ARGS, pb, rpc, grpc
+    ARGS = args
     sys.path.insert(0, ARGS.stubs)
     import grpc as _grpc
     from rubble.v1 import rubble_pb2 as _pb, rubble_pb2_grpc as _rpc
     grpc, pb, rpc = _grpc, _pb, _rpc
     return ARGS
+
+
+def parse_args(extra=None):
+    """flags + setup for the scripts that are not tests (benchmarks, helper processes)."""
+    p = argparse.ArgumentParser()
+    flags(p)
+    if extra:
+        extra(p)
+    return setup(p.parse_args())
+
+
+@contextlib.contextmanager
+def fixture(test, tmp):
+    """A test's arguments (tmp, servers); after it, the servers it started are stopped (killed if
+    it failed, when their stderr is shown)."""
+    servers = []
+    failed = False
+    try:
+        yield tmp, servers
+    except BaseException:
+        failed = True
+        for s in servers:
+            print(f"--- stderr of {s.name} (last 3000 chars) ---\n{s.stderr()[-3000:]}", flush=True)
+        raise
+    finally:
+        for s in servers:
+            try:
+                s.kill9() if s.proc is not None and failed else s.stop()
+            except Exception:
+                s.kill9()
 
 
 def wait_for(predicate, timeout=10.0, interval=0.02, what="condition"):
@@ -484,42 +518,6 @@ def download_artifact(server, run_id):
     chunks = list(server.runs.DownloadArtifact(pb.DownloadArtifactRequest(run_id=run_id), metadata=server.client_md(),
                                                timeout=30))
     return b"".join(c.data for c in chunks), chunks
-
-
-# ---- runner ---------------------------------------------------------------------------------
-
-def run_tests(module_globals):
-    """Runs every test_* function (or those named on the command line) with a fresh temp dir."""
-    names = [n for n in module_globals if n.startswith("test_") and callable(module_globals[n])]
-    if ARGS.tests:
-        names = [n for n in names if n in ARGS.tests]
-    failed = []
-    t_all = time.monotonic()
-    for n in names:
-        tmp = tempfile.mkdtemp(prefix=f"rubble-{n}-")
-        t0 = time.monotonic()
-        servers = []
-        try:
-            module_globals[n](tmp, servers)
-            print(f"PASS {n} ({time.monotonic() - t0:.1f} s)", flush=True)
-        except Exception:
-            failed.append(n)
-            print(f"FAIL {n} ({time.monotonic() - t0:.1f} s)", flush=True)
-            traceback.print_exc()
-            for s in servers:
-                print(f"--- stderr of {s.name} (last 3000 chars) ---\n{s.stderr()[-3000:]}", flush=True)
-        finally:
-            for s in servers:
-                try:
-                    s.kill9() if s.proc is not None and n in failed else s.stop()
-                except Exception:
-                    s.kill9()
-            if not ARGS.keep:
-                shutil.rmtree(tmp, ignore_errors=True)
-            else:
-                print(f"  kept {tmp}")
-    print(f"{len(names) - len(failed)} of {len(names)} passed in {time.monotonic() - t_all:.1f} s", flush=True)
-    return 1 if failed else 0
 
 
 def run_server_expect_exit(args, timeout=8.0):

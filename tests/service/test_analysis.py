@@ -5,11 +5,14 @@ The box-length study: fake results with c_R(x) = A − (A − B) e^(−k x) and 
 the fits over the box lengths recover them, and appear only with enough box lengths."""
 import json
 import math
+import os
 import sys
 import time
 
-import svc
-from svc import FakeWorker, new_server, submit
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import svc  # noqa: E402
+from svc import FakeWorker, new_server, submit  # noqa: E402
 
 
 def test_fits_recover_parameters(tmp, servers):
@@ -199,5 +202,4 @@ def test_box_length_fit(tmp, servers):
 
 
 if __name__ == "__main__":
-    svc.parse_args()
-    sys.exit(svc.run_tests(globals()))
+    harness.main(svc.flags, setup=svc.setup, fixture=svc.fixture)

@@ -4,8 +4,10 @@ import os
 import subprocess
 import sys
 
-import svc
-from svc import expect_error, new_server
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import svc  # noqa: E402
+from svc import expect_error, new_server  # noqa: E402
 
 CLIENT = "client-secret-0123456789"
 WORKER = "worker-secret-9876543210"
@@ -115,5 +117,4 @@ def test_tls(tmp, servers):
 
 
 if __name__ == "__main__":
-    svc.parse_args()
-    sys.exit(svc.run_tests(globals()))
+    harness.main(svc.flags, setup=svc.setup, fixture=svc.fixture)

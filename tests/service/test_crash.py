@@ -9,8 +9,10 @@ import sys
 import threading
 import time
 
-import svc
-from svc import FakeWorker, new_server, submit
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import svc  # noqa: E402
+from svc import FakeWorker, new_server, submit  # noqa: E402
 
 
 def test_kill9_and_restart(tmp, servers):
@@ -202,5 +204,4 @@ def test_schema_migration(tmp, servers):
 
 
 if __name__ == "__main__":
-    svc.parse_args()
-    sys.exit(svc.run_tests(globals()))
+    harness.main(svc.flags, setup=svc.setup, fixture=svc.fixture)

@@ -6,8 +6,10 @@ import os
 import sys
 import time
 
-import svc
-from svc import FakeWorker, expect_error, new_server, submit
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import svc  # noqa: E402
+from svc import FakeWorker, expect_error, new_server, submit  # noqa: E402
 
 
 def test_packings_first_then_shear(tmp, servers):
@@ -369,5 +371,4 @@ def test_bad_worker_requests(tmp, servers):
 
 
 if __name__ == "__main__":
-    svc.parse_args()
-    sys.exit(svc.run_tests(globals()))
+    harness.main(svc.flags, setup=svc.setup, fixture=svc.fixture)

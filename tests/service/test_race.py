@@ -8,8 +8,10 @@ import subprocess
 import sys
 import time
 
-import svc
-from svc import new_server, submit
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import svc  # noqa: E402
+from svc import new_server, submit  # noqa: E402
 
 
 def worker_main(address, name, out_path, deadline_s):
@@ -131,5 +133,4 @@ if __name__ == "__main__":
         svc.parse_args()
         worker_main(address, name, out, 80)
         sys.exit(0)
-    svc.parse_args()
-    sys.exit(svc.run_tests(globals()))
+    harness.main(svc.flags, setup=svc.setup, fixture=svc.fixture)

@@ -1,10 +1,13 @@
 """Submission: runs and shared packings, idempotent resubmission, validation (nothing stored on
 error, the server keeps serving), limits, listing and pagination."""
 import math
+import os
 import sys
 
-import svc
-from svc import expect_error, new_server, submit
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import svc  # noqa: E402
+from svc import expect_error, new_server, submit  # noqa: E402
 
 
 def test_small_campaign_and_resubmission(tmp, servers):
@@ -222,5 +225,4 @@ def test_garbage_requests(tmp, servers):
 
 
 if __name__ == "__main__":
-    svc.parse_args()
-    sys.exit(svc.run_tests(globals()))
+    harness.main(svc.flags, setup=svc.setup, fixture=svc.fixture)

@@ -3,7 +3,7 @@
 findings: test_trust_server.py).
 
     /usr/bin/python3 tests/service/test_trust_client.py --server build/rubble-server \\
-        --client build/rubble --worker build/rubble-worker --stubs build/proto/python [test ...]
+        --client build/rubble --worker build/rubble-worker --stubs build/proto/python [-k TEST ...]
 """
 import glob
 import os
@@ -13,11 +13,14 @@ import subprocess
 import sys
 import time
 
-import svc
-from svc import FakeWorker, new_server, submit
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import svc  # noqa: E402
+from svc import FakeWorker, new_server, submit  # noqa: E402
 
 
-def extra_args(p):
+def flags(p):
+    svc.flags(p)
     p.add_argument("--client", required=True, help="the rubble binary")
     p.add_argument("--worker", required=True, help="the rubble-worker binary")
 
@@ -299,5 +302,4 @@ def test_worker_name_checked(tmp, servers):
 
 
 if __name__ == "__main__":
-    svc.parse_args(extra_args)
-    sys.exit(svc.run_tests(globals()))
+    harness.main(flags, setup=svc.setup, fixture=svc.fixture)

@@ -3,7 +3,7 @@ a real rubble-server on loopback with Python stubs and fake workers (tests/servi
 The client and worker findings (real `rubble` and `rubble-worker`): test_trust_client.py.
 
     /usr/bin/python3 tests/service/test_trust_server.py --server build/rubble-server \\
-        --stubs build/proto/python [test_name ...]
+        --stubs build/proto/python [-k TEST ...]
 """
 import hashlib
 import os
@@ -11,8 +11,10 @@ import sys
 import threading
 import time
 
-import svc
-from svc import FakeWorker, expect_error, new_server, submit
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+import svc  # noqa: E402
+from svc import FakeWorker, expect_error, new_server, submit  # noqa: E402
 
 CLIENT = "client-secret-trust-0123456789"
 WORKER = "worker-secret-trust-9876543210"
@@ -391,8 +393,17 @@ def test_query_limit(tmp, servers):
     done = threading.Event()
 
     def submitter():
+        # The query loop below may hold the caller's only slot at the moment the submission
+        # arrives: the submission is then refused like any query, and tries again (bounded).
         try:
-            submit(s, spec)
+            for _ in range(200):
+                try:
+                    submit(s, spec)
+                    return
+                except svc.grpc.RpcError as e:
+                    if e.code() != C.RESOURCE_EXHAUSTED:
+                        raise
+                    time.sleep(0.01)
         finally:
             done.set()
 
@@ -783,5 +794,4 @@ def test_unauthenticated_log_rate_limited(tmp, servers):
 
 
 if __name__ == "__main__":
-    svc.parse_args()
-    sys.exit(svc.run_tests(globals()))
+    harness.main(svc.flags, setup=svc.setup, fixture=svc.fixture)

@@ -21,11 +21,11 @@ deploy/systemd/ pass `systemd-analyze verify` and their commands run.
 
 Run with Debian's /usr/bin/python3:
   test_slurm.py --server rubble-server --worker rubble-worker --client rubble
-                --sbatch-script deploy/slurm/rubble-workers.sbatch --units deploy/systemd [--keep]
+                --sbatch-script deploy/slurm/rubble-workers.sbatch --units deploy/systemd [--keep] [-k TEST]
 Every process started here (daemons, jobs and their workers) is stopped at the end, by process
 id, whatever happens. Exit 77 (ctest: skipped) only when Slurm cannot run here at all.
 """
-import argparse
+import contextlib
 import json
 import os
 import re
@@ -35,9 +35,11 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
-import traceback
+import unittest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
 
 SKIP = 77
 ARGS = None
@@ -71,8 +73,8 @@ loading.pressure = 11.03e3
 """
 
 
-class Skip(Exception):
-    pass
+class Skip(unittest.SkipTest):
+    """Slurm cannot run on this machine (the message says why)."""
 
 
 def wait_for(predicate, timeout, what, interval=0.2, overall=True):
@@ -482,6 +484,11 @@ def run_units(tmp):
           f"and worker@3 run and stop cleanly", flush=True)
 
 
+def test_units(tmp):
+    check_units(tmp)
+    run_units(tmp)
+
+
 # ---- the Slurm test ---------------------------------------------------------------------------
 
 def prerequisites():
@@ -625,72 +632,60 @@ def test_slurm(cluster):
     assert ": done, " in cluster.rubble("status", campaign, "--watch", timeout=30)
 
 
-def main():
-    global ARGS
-    p = argparse.ArgumentParser()
+SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+def flags(p):
     for flag in ("--server", "--worker", "--client", "--sbatch-script", "--units"):
         p.add_argument(flag, required=True)
-    p.add_argument("--keep", action="store_true", help="keep the temporary directory")
-    ARGS = p.parse_args()
+    p.add_argument("--keep", action="store_true", help="keep the temporary directories")
+
+
+def setup(args):
+    global ARGS
+    ARGS = args
     for name in ("server", "worker", "client", "sbatch_script", "units"):
         setattr(ARGS, name, os.path.abspath(getattr(ARGS, name)))
 
-    # SIGTERM/SIGINT/SIGHUP (ctest, Ctrl-C) unwind through the finally blocks below.
+    # SIGTERM/SIGINT/SIGHUP (ctest, Ctrl-C) unwind through the fixture's clean-up.
     def interrupted(signum, _frame):
         raise KeyboardInterrupt(f"signal {signum}")
-    for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+    for s in SIGNALS:
         signal.signal(s, interrupted)
 
-    failed, skipped = [], []
-    tmp = tempfile.mkdtemp(prefix="rubble-slurm-")
+
+@contextlib.contextmanager
+def fixture(test, tmp):
+    """test_slurm gets a Cluster, stopped after it (a failure when something had to be killed);
+    the other tests get the temporary directory."""
+    if test is not test_slurm:
+        yield (tmp,)
+        return
+    cluster = Cluster(tmp)
+    failed = False
     try:
-        start = time.monotonic()
-        try:
-            check_units(tmp)
-            run_units(tmp)
-            print(f"ok    units ({time.monotonic() - start:.1f} s)", flush=True)
-        except Exception:
-            failed.append("units")
-            print(f"FAIL  units\n{traceback.format_exc()}", flush=True)
-
-        cluster = Cluster(tmp)
-        start = time.monotonic()
-        problems = []
-        try:
-            test_slurm(cluster)
-        except Skip as e:
-            skipped.append(f"slurm: {e}")
-        except BaseException:
-            failed.append("slurm")
-            print(f"FAIL  slurm ({time.monotonic() - start:.1f} s)\n{traceback.format_exc()}", flush=True)
-            for name in ["server", "slurmctld", "slurmd"]:
-                print(f"---- {name}.log (last lines)\n" + "\n".join(cluster.log(name).splitlines()[-25:]))
-            for entry in sorted(os.listdir(tmp)):
-                if entry.startswith("pilot-"):
-                    print(f"---- {entry} (last lines)\n" + "\n".join(read(os.path.join(tmp, entry)).splitlines()[-15:]))
-        finally:
-            for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
-                signal.signal(s, signal.SIG_IGN)  # a second signal must not cut the clean-up short
-            problems = cluster.stop()
-        if problems:
-            print("FAIL  cleanup:\n  " + "\n  ".join(problems), flush=True)
-            if "slurm" not in failed:
-                failed.append("cleanup")
-        elif "slurm" not in failed and not skipped:
-            print(f"ok    slurm ({time.monotonic() - start:.1f} s, daemons and jobs stopped)", flush=True)
+        yield (cluster,)
+    except Skip:
+        raise
+    except BaseException:
+        failed = True
+        for name in ["server", "slurmctld", "slurmd"]:
+            print(f"---- {name}.log (last lines)\n" + "\n".join(cluster.log(name).splitlines()[-25:]))
+        for entry in sorted(os.listdir(tmp)):
+            if entry.startswith("pilot-"):
+                print(f"---- {entry} (last lines)\n" + "\n".join(read(os.path.join(tmp, entry)).splitlines()[-15:]))
+        raise
     finally:
-        if ARGS.keep or failed:
-            print(f"      files kept in {tmp}")
-        else:
-            shutil.rmtree(tmp, ignore_errors=True)
-
-    if skipped and not failed:
-        print("SKIPPED  " + "\n".join(skipped), flush=True)
-        return SKIP
-    passed = 2 - len([f for f in failed if f in ("units", "slurm")])
-    print(f"{passed} passed, {2 - passed} failed")
-    return 1 if failed else 0
+        handlers = [signal.signal(s, signal.SIG_IGN) for s in SIGNALS]  # a second signal must not cut it short
+        problems = cluster.stop()
+        for s, h in zip(SIGNALS, handlers):
+            signal.signal(s, h)
+        if problems:
+            print("      cleanup:\n        " + "\n        ".join(problems), flush=True)
+            if not failed:
+                raise AssertionError("the clean-up had to kill processes: " + "; ".join(problems))
+    print("      daemons and jobs stopped", flush=True)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    harness.main(flags, setup=setup, fixture=fixture, keep_failed=True, skip_code=SKIP)
