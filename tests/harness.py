@@ -33,6 +33,22 @@ __unittest = True  # unittest leaves the frames of this module out of the traceb
 NO_TESTS = 5  # the exit status when no test was selected (as unittest does from Python 3.12 on)
 
 
+def wait_for(predicate, timeout, what, interval=0.1, deadline=None):
+    """The one bounded polling loop of the tests: calls predicate() every `interval` s until it
+    returns a true value, which is returned; after `timeout` s (or at the monotonic `deadline`,
+    when that comes first) an AssertionError naming `what`."""
+    end = time.monotonic() + timeout
+    if deadline is not None:
+        end = min(end, deadline)
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(interval)
+
+
 @contextlib.contextmanager
 def temp_dir(prefix, keep=False, keep_failed=False):
     """A new temporary directory, removed at the end unless `keep` (or `keep_failed` and the

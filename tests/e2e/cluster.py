@@ -11,7 +11,11 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
 
 ARGS = None  # the command line of the test file: --server, --worker, --client, --stubs, --keep
 CLIENT_TOKEN = "client-secret-e2e"
@@ -141,15 +145,7 @@ class Cluster:
         return r.stdout
 
 
-def wait_for(predicate, timeout, what, interval=0.1):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(interval)
+wait_for = harness.wait_for
 
 
 def flags(p, stubs_required=False):

@@ -23,6 +23,9 @@ import subprocess
 import sys
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import harness  # noqa: E402  (tests/harness.py)
+
 ARGS = None
 pb = None
 rpc = None
@@ -78,14 +81,7 @@ def fixture(test, tmp):
 
 
 def wait_for(predicate, timeout=10.0, interval=0.02, what="condition"):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(interval)
+    return harness.wait_for(predicate, timeout, what, interval)
 
 
 def expect_error(code, fn, *args, contains=(), **kwargs):

@@ -78,16 +78,8 @@ class Skip(unittest.SkipTest):
 
 
 def wait_for(predicate, timeout, what, interval=0.2, overall=True):
-    deadline = time.monotonic() + timeout
-    if overall:
-        deadline = min(deadline, DEADLINE)
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(interval)
+    """harness.wait_for, also bounded by the whole test's DEADLINE unless `overall` is false."""
+    return harness.wait_for(predicate, timeout, what, interval, deadline=DEADLINE if overall else None)
 
 
 def free_ports(n):
