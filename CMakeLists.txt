@@ -1,8 +1,10 @@
 # rubble — DEM simulation service for ice-rubble direct shear box experiments.
 #
 # Layout (see README.md, "Architecture"):
-#   engine/   the simulation library `rubble_engine` (no gRPC, no SQLite) and the local runner
+#   cmake/    every dependency (RubbleDependencies.cmake) and the warning flags
+#   engine/   core, parameters, analysis, the engine, the shear box, HDF5 files; the local runner
 #   proto/    the wire contract rubble.v1, its C++/Python stubs, the wire layer, SHA-256
+#   net/      the client side of the network: connection, token files, exit statuses of calls
 #   service/  rubble-server: the gRPC services over the SQLite store
 #   worker/   rubble-worker
 #   client/   rubble, the CLI client, and the campaign files
@@ -34,10 +36,7 @@ option(RUBBLE_NATIVE "Tune for the build machine (-march=native)" OFF)
 list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 include(RubbleWarnings)
 
-find_package(Eigen3 3.4 REQUIRED NO_MODULE)
-find_package(OpenMP REQUIRED COMPONENTS CXX)
-find_package(CLI11 CONFIG REQUIRED)
-find_package(fmt REQUIRED)
+include(RubbleDependencies)
 
 # Version and git revision, recorded in every output the engine writes.
 execute_process(COMMAND git rev-parse --short=12 HEAD
@@ -50,6 +49,7 @@ endif()
 
 add_subdirectory(engine)
 add_subdirectory(proto)
+add_subdirectory(net)
 add_subdirectory(service)
 add_subdirectory(worker)
 add_subdirectory(client)

@@ -1,55 +1,69 @@
-# rubble_engine: the simulation library. Knows nothing of gRPC or SQLite, reads no files, the
-# environment or the clock: a scene arrives as a value.
-# CGAL (header-only since 5.0) supplies the exact orientation predicate of the breakage split.
-find_package(CGAL REQUIRED)
+# The engine side of rubble, cut along its seams (each library links only what it uses; the
+# graph is in docs/engine.md, "Libraries"):
+#
+#   rubble_core      error (code, message, field/value/unit/line), version, exit statuses
+#   rubble_params    parameters and their validation, run files and presets (toml++), canonical
+#                    JSON (nlohmann-json): what a run is asked to do, without the engine
+#   rubble_analysis  window statistics and the Mohr-Coulomb and effect fits (Eigen only)
+#   rubble_engine    geometry, contact, World, breakage (Eigen, OpenMP, CGAL)
+#   rubble_scene     the direct shear box: packing and the shear test
+#   rubble_hdf5      the one reader and writer of packing and run files (HDF5 C API)
+#
+# None of them knows gRPC or SQLite; only rubble_params and rubble_hdf5 touch files.
 
-add_library(rubble_engine
-  src/error.cpp
-  src/rng.cpp
-  src/params.cpp
-  src/polygon.cpp
-  src/overlap.cpp
-  src/world.cpp
-  src/bed.cpp
-  src/breakage.cpp
-  src/analysis.cpp
-  src/shear_box.cpp
-)
-add_library(rubble::engine ALIAS rubble_engine)
-target_include_directories(rubble_engine PUBLIC
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
-target_compile_features(rubble_engine PUBLIC cxx_std_20)
-target_link_libraries(rubble_engine PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE fmt::fmt CGAL::CGAL)
+add_library(rubble_core src/error.cpp src/read_file.cpp ${CMAKE_CURRENT_BINARY_DIR}/version.cpp)
+add_library(rubble::core ALIAS rubble_core)
 configure_file(src/version.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/version.cpp @ONLY)
-target_sources(rubble_engine PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/version.cpp)
+target_include_directories(rubble_core PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_compile_features(rubble_core PUBLIC cxx_std_20)
+target_link_libraries(rubble_core PRIVATE fmt::fmt)
 if(RUBBLE_NATIVE)
-  target_compile_options(rubble_engine PUBLIC -march=native)
+  target_compile_options(rubble_core PUBLIC -march=native)
 endif()
-rubble_set_warnings(rubble_engine)
+rubble_set_warnings(rubble_core)
 
-# rubble_io: files. TOML parameter files and presets (toml++), canonical JSON (nlohmann-json),
-# HDF5 packings and runs with XDMF beside them (HDF5 C API). Kept apart from rubble_engine so
-# the simulation library itself never touches the file system.
-find_package(tomlplusplus REQUIRED)
-find_package(nlohmann_json REQUIRED)
-find_package(HDF5 REQUIRED COMPONENTS C)
 # The presets are data: engine/presets/presets.toml is compiled in as a string.
 set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/presets/presets.toml)
 file(READ ${CMAKE_CURRENT_SOURCE_DIR}/presets/presets.toml RUBBLE_PRESETS_TOML)
 configure_file(src/presets.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp @ONLY)
-add_library(rubble_io
-  src/config.cpp
-  src/h5io.cpp
-  ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp
+add_library(rubble_params src/params.cpp src/scene_params.cpp src/config.cpp ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp)
+add_library(rubble::params ALIAS rubble_params)
+target_link_libraries(rubble_params PUBLIC rubble::core Eigen3::Eigen
+  PRIVATE tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json fmt::fmt)
+rubble_set_warnings(rubble_params)
+
+add_library(rubble_analysis src/analysis.cpp)
+add_library(rubble::analysis ALIAS rubble_analysis)
+target_link_libraries(rubble_analysis PUBLIC rubble::core Eigen3::Eigen PRIVATE fmt::fmt)
+rubble_set_warnings(rubble_analysis)
+
+# CGAL (header-only since 5.0) supplies the exact orientation predicate of the breakage split.
+add_library(rubble_engine
+  src/rng.cpp
+  src/polygon.cpp
+  src/overlap.cpp
+  src/world.cpp
+  src/world_breakage.cpp
+  src/bed.cpp
+  src/breakage.cpp
 )
-add_library(rubble::io ALIAS rubble_io)
-target_include_directories(rubble_io PRIVATE ${HDF5_INCLUDE_DIRS})
-target_link_libraries(rubble_io PUBLIC rubble::engine
-  PRIVATE ${HDF5_LIBRARIES} tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json fmt::fmt)
-rubble_set_warnings(rubble_io)
+add_library(rubble::engine ALIAS rubble_engine)
+target_include_directories(rubble_engine PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(rubble_engine PUBLIC rubble::params Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE fmt::fmt CGAL::CGAL)
+rubble_set_warnings(rubble_engine)
+
+add_library(rubble_scene src/shear_box.cpp)
+add_library(rubble::scene ALIAS rubble_scene)
+target_link_libraries(rubble_scene PUBLIC rubble::engine rubble::analysis PRIVATE fmt::fmt)
+rubble_set_warnings(rubble_scene)
+
+add_library(rubble_hdf5 src/h5io.cpp)
+add_library(rubble::hdf5 ALIAS rubble_hdf5)
+target_link_libraries(rubble_hdf5 PUBLIC rubble::params PRIVATE rubble_hdf5_c nlohmann_json::nlohmann_json fmt::fmt)
+rubble_set_warnings(rubble_hdf5)
 
 # The local runner.
 add_executable(rubble-sim apps/rubble_sim.cpp)
-target_link_libraries(rubble-sim PRIVATE rubble::engine rubble::io CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json)
+target_link_libraries(rubble-sim PRIVATE rubble::scene rubble::hdf5 CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json)
 rubble_set_warnings(rubble-sim)
 set_target_properties(rubble-sim PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})

@@ -1,8 +1,5 @@
 # rubble_proto: the wire contract (proto/rubble/v1/rubble.proto) compiled once, C++ messages and
 # gRPC stubs, linked by the server, the worker and the client.
-find_package(Protobuf REQUIRED)
-find_package(gRPC CONFIG REQUIRED)
-
 set(RUBBLE_PROTO_SRC ${CMAKE_CURRENT_SOURCE_DIR}/rubble/v1/rubble.proto)
 set(RUBBLE_PROTO_OUT ${CMAKE_CURRENT_BINARY_DIR}/gen)
 file(MAKE_DIRECTORY ${RUBBLE_PROTO_OUT})
@@ -25,26 +22,19 @@ target_link_libraries(rubble_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)
 
 # rubble_wire: ShearParameters <-> engine parameters (through the run file's TOML and the
 # engine's parser, so files and the wire share one set of rules).
-find_package(tomlplusplus REQUIRED)
 add_library(rubble_wire src/wire.cpp)
 add_library(rubble::wire ALIAS rubble_wire)
 target_include_directories(rubble_wire PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(rubble_wire PUBLIC rubble::proto rubble::io PRIVATE tomlplusplus::tomlplusplus fmt::fmt)
+target_link_libraries(rubble_wire PUBLIC rubble::proto rubble::params PRIVATE tomlplusplus::tomlplusplus fmt::fmt)
 rubble_set_warnings(rubble_wire)
 
 # rubble_sha256: SHA-256 of artifacts and run identities, OpenSSL's (libcrypto, EVP) behind one
 # small wrapper; the server, the worker and the client link the same target so that they agree.
-find_package(OpenSSL REQUIRED COMPONENTS Crypto)
 add_library(rubble_sha256 src/sha256.cpp)
 target_include_directories(rubble_sha256 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(rubble_sha256 PUBLIC rubble::engine PRIVATE OpenSSL::Crypto fmt::fmt)
+target_link_libraries(rubble_sha256 PUBLIC rubble::core PRIVATE OpenSSL::Crypto fmt::fmt)
 rubble_set_warnings(rubble_sha256)
 
-# rubble_token: the one reader of bearer-token files (server, client, worker), no engine.
-add_library(rubble_token src/token_file.cpp)
-target_include_directories(rubble_token PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(rubble_token PRIVATE fmt::fmt)
-rubble_set_warnings(rubble_token)
 
 # Python stubs of the same contract (Debian's protoc with the gRPC Python plugin), for the
 # second, independent client and the service tests: build/proto/python/rubble/v1/*_pb2*.py.

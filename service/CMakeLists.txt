@@ -1,9 +1,4 @@
 # rubble-server: the gRPC job-queue service over SQLite (docs/service.md).
-find_package(SQLite3 REQUIRED)
-find_package(spdlog REQUIRED)
-find_package(nlohmann_json REQUIRED)
-find_package(gRPC CONFIG REQUIRED)
-
 # Everything but main(): linked by the server and available to tests.
 add_library(rubble_service STATIC
   src/db.cpp
@@ -17,9 +12,9 @@ add_library(rubble_service STATIC
   src/stream_slots.cpp
   src/result_check.cpp
 )
-target_include_directories(rubble_service PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_include_directories(rubble_service PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(rubble_service
-  PUBLIC rubble::proto rubble::wire rubble::engine rubble::io rubble_sha256 rubble_token gRPC::grpc++
+  PUBLIC rubble::proto rubble::wire rubble::params rubble::analysis rubble::hdf5 rubble_sha256 rubble::net gRPC::grpc++
   PRIVATE SQLite::SQLite3 spdlog::spdlog fmt::fmt nlohmann_json::nlohmann_json)
 rubble_set_warnings(rubble_service)
 

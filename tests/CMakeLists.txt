@@ -1,10 +1,8 @@
-find_package(GTest REQUIRED)
-
 # rubble_add_test(name LABELS l1 [l2...] SOURCES s1 [s2...]): one gtest binary, one ctest entry.
 function(rubble_add_test name)
   cmake_parse_arguments(T "" "TIMEOUT" "SOURCES;LABELS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
-  target_link_libraries(${name} PRIVATE rubble::engine rubble::io GTest::gtest GTest::gtest_main fmt::fmt)
+  target_link_libraries(${name} PRIVATE rubble::scene rubble::hdf5 rubble::params GTest::gtest GTest::gtest_main fmt::fmt)
   rubble_set_warnings(${name})
   add_test(NAME ${name} COMMAND ${name})
   if(NOT T_TIMEOUT)
@@ -22,10 +20,14 @@ rubble_add_test(test_breakage_world LABELS unit     SOURCES unit/test_breakage_w
 rubble_add_test(test_analysis    LABELS unit         SOURCES unit/test_analysis.cpp)
 rubble_add_test(test_service_analysis LABELS unit service SOURCES unit/test_service_analysis.cpp)
 target_link_libraries(test_service_analysis PRIVATE rubble_service)
+# The service's headers are internal to it: these tests reach them explicitly.
+target_include_directories(test_service_analysis PRIVATE ${PROJECT_SOURCE_DIR}/service/src)
 rubble_add_test(test_run_states  LABELS unit service SOURCES unit/test_run_states.cpp)
 target_link_libraries(test_run_states PRIVATE rubble_service)
+target_include_directories(test_run_states PRIVATE ${PROJECT_SOURCE_DIR}/service/src)
 target_compile_definitions(test_run_states PRIVATE RUBBLE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 rubble_add_test(test_config      LABELS unit         SOURCES unit/test_config.cpp)
+target_compile_definitions(test_config PRIVATE RUBBLE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 rubble_add_test(test_h5io        LABELS unit         SOURCES unit/test_h5io.cpp)
 rubble_add_test(test_shear_box   LABELS scene        SOURCES unit/test_shear_box.cpp)
 rubble_add_test(test_extremes    LABELS extremes     SOURCES unit/test_extremes.cpp)

@@ -3,7 +3,7 @@
 
 #include "commands.hpp"
 #include "output.hpp"
-#include "printable.hpp"
+#include "rubble/net/printable.hpp"
 #include "rubble/error.hpp"
 
 namespace rubble::client {

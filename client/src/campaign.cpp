@@ -6,7 +6,7 @@
 // accepts and says so in the same words. To keep that parser's "(line N)" true, every value is
 // written on the line it had in the campaign file (as a root-level dotted key, which TOML allows
 // on any line), padding with blank lines.
-#include "campaign.hpp"
+#include "rubble/campaign.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -25,6 +25,7 @@
 
 #include "rubble/config.hpp"
 #include "rubble/error.hpp"
+#include "rubble/read_file.hpp"
 #include "rubble/wire.hpp"
 
 namespace rubble::client {
@@ -456,11 +457,7 @@ ExpandedCampaign Reader::read(std::string_view text) {
 ExpandedCampaign expand_campaign(std::string_view text, std::string_view source) { return Reader(source).read(text); }
 
 ExpandedCampaign load_campaign(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw Error(ErrorCode::invalid_input, fmt::format("cannot read the campaign file {}", path));
-  std::ostringstream text;
-  text << in.rdbuf();
-  return expand_campaign(text.str(), path);
+  return expand_campaign(read_file(path, "campaign file", ErrorCode::invalid_input), path);
 }
 
 }  // namespace rubble::client

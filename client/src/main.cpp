@@ -23,6 +23,8 @@
 namespace {
 
 using namespace rubble::client;
+using rubble::ExitStatus;
+using enum rubble::ExitStatus;
 
 struct Global {
   std::string server = "127.0.0.1:50051", token_file, tls_ca;

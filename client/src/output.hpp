@@ -9,7 +9,7 @@
 #include <google/protobuf/message.h>
 #include <google/protobuf/timestamp.pb.h>
 
-#include "printable.hpp"
+#include "rubble/net/printable.hpp"
 #include "rubble/v1/rubble.pb.h"
 
 namespace rubble::client {

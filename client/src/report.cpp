@@ -6,7 +6,6 @@
 // written as CSV first; client/report/figures.py then draws the figures from those CSVs alone
 // (matplotlib, Agg). The files are made in a staging directory inside DIR and moved into place
 // only when all of them exist, so a failed report writes nothing.
-#include <hdf5.h>
 #include <spawn.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -31,6 +30,7 @@
 #include "commands.hpp"
 #include "output.hpp"
 #include "rubble/error.hpp"
+#include "rubble/h5io.hpp"
 
 #ifndef RUBBLE_REPORT_SCRIPT_DEFAULT
 #define RUBBLE_REPORT_SCRIPT_DEFAULT "client/report/figures.py"
@@ -403,50 +403,12 @@ std::vector<RecordSet> choose_records(const Data& d) {
   return sets;
 }
 
-// HDF5 handles closed on scope exit.
-struct H5Handle {
-  hid_t id = -1;
-  herr_t (*close)(hid_t) = nullptr;
-  H5Handle(hid_t i, herr_t (*c)(hid_t)) : id(i), close(c) {}
-  H5Handle(const H5Handle&) = delete;
-  H5Handle& operator=(const H5Handle&) = delete;
-  ~H5Handle() {
-    if (id >= 0) close(id);
-  }
-};
-
-constexpr hid_t kH5Default = 0;  // H5P_DEFAULT and H5S_ALL, spelled without their C casts
-
-std::vector<double> read_series(hid_t file, const std::string& name, const std::string& path) {
-  const std::string object = "/series/" + name;
-  H5Handle d(H5Dopen2(file, object.c_str(), kH5Default), H5Dclose);
-  if (d.id < 0) fail(fmt::format("{}: no dataset {}", path, object));
-  H5Handle space(H5Dget_space(d.id), H5Sclose);
-  if (space.id < 0 || H5Sget_simple_extent_ndims(space.id) != 1) fail(fmt::format("{}: {} is not 1-D", path, object));
-  hsize_t n = 0;
-  H5Sget_simple_extent_dims(space.id, &n, nullptr);
-  std::vector<double> v(static_cast<std::size_t>(n));
-  if (n > 0 && H5Dread(d.id, H5T_NATIVE_DOUBLE, kH5Default, kH5Default, kH5Default, v.data()) < 0)
-    fail(fmt::format("{}: cannot read {}", path, object));
-  return v;
-}
-
-// An unsigned attribute of /summary; nullopt when the file has none (written by an engine
-// that did not record it).
-std::optional<std::uint64_t> read_summary_count(hid_t file, const char* name, const std::string& path) {
-  if (H5Aexists_by_name(file, "/summary", name, kH5Default) <= 0) return std::nullopt;
-  H5Handle a(H5Aopen_by_name(file, "/summary", name, kH5Default, kH5Default), H5Aclose);
-  std::uint64_t v = 0;
-  if (a.id < 0 || H5Aread(a.id, H5T_NATIVE_UINT64, &v) < 0) fail(fmt::format("{}: cannot read /summary {}", path, name));
-  return v;
-}
-
 // What the report reads from one run's HDF5 file.
 struct RunFile {
   std::vector<double> delta;     // /series/shear_displacement, m
   std::vector<double> force;     // /series/shear_force, N
   std::vector<double> breakage;  // /series/breakage_count: cumulative events at each sample's end
-  std::optional<std::uint64_t> before;  // /summary breakage_events_before_shearing
+  std::uint64_t before = 0;      // /summary breakage_events_before_shearing
 };
 
 // The configurations of the cumulative-breakage figures: those with breakage (finite c) and a
@@ -483,7 +445,6 @@ std::map<std::string, RunFile> fetch_run_files(Session& s, const fs::path& dir, 
   const fs::path fetched = dir / "fetch";
   fs::create_directories(fetched);
   fmt::print(stderr, "fetching {} artifacts for the S–δ records and the cumulative breakage ...\n", runs.size());
-  H5Eset_auto2(kH5Default, nullptr, nullptr);
   for (std::size_t k = 0; k < runs.size(); ++k) {
     const v1::Run& r = *runs[k];
     const fs::path h5 = fetched / (r.id() + ".h5");
@@ -496,18 +457,13 @@ std::map<std::string, RunFile> fetch_run_files(Session& s, const fs::path& dir, 
     }
     fmt::print(stderr, "  [{}/{}] {} ({}, seed {}): {} bytes\n", k + 1, runs.size(), printable(r.id().substr(0, 12)),
                printable(r.configuration()), r.packing_seed(), fs::file_size(h5));
+    // The one reader of run files (format and version checked, every series of one length).
+    RunSeries stored = read_run_series(h5.string());
     RunFile f;
-    {
-      const std::string name = r.id() + ".h5";
-      H5Handle file(H5Fopen(h5.c_str(), H5F_ACC_RDONLY, kH5Default), H5Fclose);
-      if (file.id < 0) fail(fmt::format("{}: not an HDF5 file (run {})", h5.string(), r.id()));
-      f.delta = read_series(file.id, "shear_displacement", name);
-      f.force = read_series(file.id, "shear_force", name);
-      f.breakage = read_series(file.id, "breakage_count", name);
-      f.before = read_summary_count(file.id, "breakage_events_before_shearing", name);
-    }
-    if (f.delta.size() != f.force.size() || f.delta.size() != f.breakage.size())
-      fail(fmt::format("{}.h5: /series/shear_displacement, shear_force and breakage_count differ in length", r.id()));
+    f.delta = std::move(stored.series.shear_displacement);
+    f.force = std::move(stored.series.shear_force);
+    f.breakage.assign(stored.series.breakage_count.begin(), stored.series.breakage_count.end());
+    f.before = stored.breakage_events_before_shearing;
     files.emplace(r.id(), std::move(f));
     fs::remove(h5);
   }
@@ -565,11 +521,7 @@ void write_cumulative_breakage(const fs::path& dir, const Data& d, const std::ma
       f.row(r);
     };
     std::vector<double> before;
-    for (const RunFile* x : rf)
-      if (x->before) before.push_back(static_cast<double>(*x->before));
-    if (before.size() < rf.size())
-      fmt::print(stderr, "note: {}: {} of {} files do not record the events before shearing (older engine)\n",
-                 printable(c->configuration()), rf.size() - before.size(), rf.size());
+    for (const RunFile* x : rf) before.push_back(static_cast<double>(x->before));
     if (!before.empty()) row(before.size(), 0, 0.0, before);
     // The runs of a configuration share the sampling grid (same Δδ, δ̇, Δt); a shorter series
     // limits the samples averaged.

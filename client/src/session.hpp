@@ -8,14 +8,13 @@
 
 #include <grpcpp/grpcpp.h>
 
-#include "connection.hpp"
+#include "rubble/net/connection.hpp"
 #include "rubble/v1/rubble.grpc.pb.h"
 
 namespace rubble::client {
 
 // Exit statuses (connection.hpp, shared with the worker).
 using net::ExitStatus;
-using enum net::ExitStatus;
 using net::exit_status_of;
 
 class RpcError : public std::runtime_error {

@@ -3,7 +3,7 @@
 
 #include <fmt/format.h>
 
-#include "campaign.hpp"
+#include "rubble/campaign.hpp"
 #include "commands.hpp"
 #include "output.hpp"
 

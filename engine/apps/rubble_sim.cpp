@@ -30,6 +30,7 @@
 #include "rubble/bed.hpp"
 #include "rubble/config.hpp"
 #include "rubble/error.hpp"
+#include "rubble/exit_status.hpp"
 #include "rubble/h5io.hpp"
 #include "rubble/shear_box.hpp"
 #include "rubble/version.hpp"
@@ -203,9 +204,7 @@ int cmd_shear(const std::string& file, const std::string& out, const std::string
   const std::string started = utc_timestamp();
   Packing k;
   if (!packing_file.empty()) {
-    std::string json;
-    k = read_packing(packing_file, &json);
-    k.params = packing_params_from_json(json);
+    k = read_packing(packing_file);
     k.params.engine.threads = p.packing.engine.threads;
   }
   ShearRunResult r;
@@ -375,17 +374,6 @@ int run_settle(int blocks, const std::string& size, std::uint64_t seed, int thre
   return 0;
 }
 
-int exit_status(ErrorCode code) {
-  switch (code) {
-    case ErrorCode::invalid_input:
-    case ErrorCode::degenerate_geometry: return 2;
-    case ErrorCode::io: return 3;
-    case ErrorCode::numerical_blowup: return 4;
-    case ErrorCode::cancelled: return 130;
-  }
-  return 1;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -438,7 +426,7 @@ int main(int argc, char** argv) {
     if (*settle) return run_settle(blocks, size, seed, settle_threads, sim_time, length);
   } catch (const rubble::Error& e) {
     fmt::print(stderr, "rubble-sim: {}: {}\n", rubble::to_string(e.code()), e.what());
-    return exit_status(e.code());
+    return exit_status_of(e.code());
   } catch (const std::exception& e) {
     fmt::print(stderr, "rubble-sim: error: {}\n", e.what());
     return 1;

@@ -177,23 +177,6 @@ constexpr std::size_t kStackLoads = 32;
 
 }  // namespace
 
-void validate(const BreakageParams& p) {
-  constexpr double inf = std::numeric_limits<double>::infinity();
-  require_range("internal_cohesion", p.internal_cohesion, "Pa", 0.0, inf);
-  require_range("internal_friction", p.internal_friction, "1", 0.0, 10.0);
-  require_range("mesh_spacing", p.mesh_spacing, "1 (fraction of the largest side)", 1.0e-4, 1.0);
-  require_range("min_line_fraction", p.min_line_fraction, "1 (fraction of the largest side)", 0.0,
-                0.5);
-  require_range("boundary_band_fraction", p.boundary_band_fraction,
-                "1 (fraction of the largest side)", 0.0, 0.05);
-  require_range("min_fragment_area_fraction", p.min_fragment_area_fraction,
-                "1 (fraction of the parent's area)", 0.0, 0.49);
-  require_range("min_fragment_width_fraction", p.min_fragment_width_fraction,
-                "1 (fraction of the parent's largest side)", 0.0, 0.45);
-  require_range("generation_limit", p.generation_limit, "generations", 0, 64);
-  require_range("check_interval", p.check_interval, "steps", 1, 1.0e9);
-}
-
 double polygon_width(const ConvexPolygon& p) { return ring_width(p.begin(), p.size()); }
 
 std::vector<Vec2> boundary_mesh(const ConvexPolygon& omega, double spacing) {

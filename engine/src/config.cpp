@@ -28,6 +28,7 @@
 #include <toml++/toml.h>
 
 #include "rubble/error.hpp"
+#include "rubble/read_file.hpp"
 
 namespace rubble::detail {
 extern const std::string_view presets_toml_text;  // generated from engine/presets/presets.toml
@@ -46,6 +47,7 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 struct Source {
   std::string name;
   std::map<std::string, std::uint32_t, std::less<>> lines;  // "table.key" -> line (1-based)
+  std::vector<std::string>* keys = nullptr;  // when set: every key the reader asks for, "table.key"
 };
 
 // The run file's error: the source's name in front, its line as data (and in what()).
@@ -137,6 +139,7 @@ class TableReader {
 
 const toml::node* TableReader::lookup(std::string_view key) {
   declared_.emplace_back(key);
+  if (src_.keys != nullptr) src_.keys->push_back(path(key));
   if (table_ == nullptr) return nullptr;
   const toml::node* n = table_->get(key);
   if (n != nullptr) src_.lines[path(key)] = n->source().begin.line;
@@ -828,9 +831,9 @@ R from_canonical_json(std::string_view text) {
 
 // ================================ Public interface ==========================================
 
-ShearRunParams parse_run_toml(std::string_view text, std::string_view source,
-                              std::string_view preset_override) {
-  Source src{std::string(source), {}};
+namespace {
+
+ShearRunParams parse_run(std::string_view text, Source& src, std::string_view preset_override) {
   const toml::table root = parse_toml(text, src);
   reject_unknown_tables(root, src);
 
@@ -864,18 +867,29 @@ ShearRunParams parse_run_toml(std::string_view text, std::string_view source,
   return p;
 }
 
+}  // namespace
+
+ShearRunParams parse_run_toml(std::string_view text, std::string_view source, std::string_view preset_override) {
+  Source src{std::string(source), {}};
+  return parse_run(text, src, preset_override);
+}
+
+std::vector<std::string> run_file_keys() {
+  std::vector<std::string> keys;
+  // An empty file, and one with the keys that only a custom block size reads.
+  for (std::string_view text : {std::string_view(""), std::string_view("[particles]\nsize = \"custom\"\nwidth = 0.03\n"
+                                                                         "height = 0.02\n")}) {
+    Source src{"<keys>", {}, &keys};
+    parse_run(text, src, {});
+  }
+  std::vector<std::string> unique;
+  for (const std::string& k : keys)
+    if (std::find(unique.begin(), unique.end(), k) == unique.end()) unique.push_back(k);
+  return unique;
+}
+
 ShearRunParams load_run_file(const std::string& path, std::string_view preset_override) {
-  std::error_code ec;
-  if (std::filesystem::is_directory(path, ec))
-    throw Error(ErrorCode::io, fmt::format("cannot read run file '{}': it is a directory", path));
-  std::ifstream in(path, std::ios::binary);
-  if (!in)
-    throw Error(ErrorCode::io,
-                fmt::format("cannot read run file '{}': {}", path, std::strerror(errno)));
-  std::ostringstream text;
-  text << in.rdbuf();
-  if (in.bad()) throw Error(ErrorCode::io, fmt::format("cannot read run file '{}'", path));
-  return parse_run_toml(text.str(), path, preset_override);
+  return parse_run_toml(read_file(path, "run file"), path, preset_override);
 }
 
 std::string_view presets_toml() { return detail::presets_toml_text; }

@@ -27,6 +27,7 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include "rubble/config.hpp"
 #include "rubble/error.hpp"
 #include "rubble/version.hpp"
 
@@ -1026,12 +1027,18 @@ void write_packing(const std::string& path, const Packing& packing, const std::s
 
 Packing read_packing(const std::string& path, std::string* parameters_json) {
   silence_hdf5();
-  Packing packing;  // params stay default: the caller converts *parameters_json
+  Packing packing;
   const Node root = open_file(path);
   std::uint64_t particle_count = 0;
   {
     const Node meta = open_meta(root, kPackingFormat);
-    if (parameters_json != nullptr) *parameters_json = read_string_attribute(meta, "parameters");
+    const std::string json = read_string_attribute(meta, "parameters");
+    try {
+      packing.params = packing_params_from_json(json);
+    } catch (const Error& e) {
+      io_error(path, fmt::format("its /meta parameters are not valid packing parameters: {}", e.what()));
+    }
+    if (parameters_json != nullptr) *parameters_json = json;
     read_packing_meta(meta, packing);
     particle_count = read_number_attribute<std::uint64_t>(meta, "particle_count");
   }
@@ -1106,6 +1113,29 @@ StoredRunSummary read_run_summary(const std::string& path) {
     stored.snapshots = static_cast<std::size_t>(read_number_attribute<std::uint64_t>(snapshots, "count"));
   }
   return stored;
+}
+
+RunSeries read_run_series(const std::string& path) {
+  silence_hdf5();
+  RunSeries out;
+  const Node root = open_file(path);
+  { const Node meta = open_meta(root, kRunFormat); }
+  {
+    const Node series = open_group(root, "series");
+    for_each_series(out.series, [&](const char* name, const char*, const char*, auto& values) {
+      using T = typename std::remove_cvref_t<decltype(values)>::value_type;
+      values = read_dataset<T>(series, name, 0);
+      if (values.size() != out.series.shear_displacement.size())
+        series.fail(fmt::format("{} samples (shear_displacement has {}) in dataset", values.size(),
+                                out.series.shear_displacement.size()),
+                    series.path_of(name));
+    });
+  }
+  {
+    const Node summary = open_group(root, "summary");
+    out.breakage_events_before_shearing = read_number_attribute<std::uint64_t>(summary, "breakage_events_before_shearing");
+  }
+  return out;
 }
 
 std::string utc_timestamp() {

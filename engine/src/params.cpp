@@ -9,25 +9,6 @@
 
 namespace rubble {
 
-void require_range(const std::string& field, double value, const std::string& unit, double lo,
-                   double hi) {
-  if (!(value >= lo && value <= hi)) {
-    // Dimensionless quantities carry the unit "1", which reads badly after a number.
-    const std::string u = unit == "1" ? std::string("(dimensionless)") : unit;
-    throw Error(ErrorCode::invalid_input,
-                fmt::format("{} = {} {} is outside the allowed range [{}, {}]{}", field, value,
-                            u, lo, hi, unit == "1" ? "" : " " + unit),
-                ErrorSubject{field, fmt::format("{}", value), unit});
-  }
-}
-
-void require_positive(const std::string& field, double value, const std::string& unit) {
-  if (!(value > 0.0) || !std::isfinite(value)) {
-    throw Error(ErrorCode::invalid_input, fmt::format("{} = {} {} must be positive and finite", field, value, unit),
-                ErrorSubject{field, fmt::format("{}", value), unit});
-  }
-}
-
 ContactMaterial EngineParams::particle_material() const noexcept {
   return {youngs_modulus, plastic_limit, damping_ratio, tangential_stiffness_ratio, friction_particle};
 }
@@ -60,6 +41,43 @@ void validate(const EngineParams& p) {
     throw Error(ErrorCode::invalid_input,
                 fmt::format("threads = {} is outside the allowed range [1, 1024]", p.threads));
   }
+}
+
+void validate(const BreakageParams& p) {
+  constexpr double inf = std::numeric_limits<double>::infinity();
+  require_range("internal_cohesion", p.internal_cohesion, "Pa", 0.0, inf);
+  require_range("internal_friction", p.internal_friction, "1", 0.0, 10.0);
+  require_range("mesh_spacing", p.mesh_spacing, "1 (fraction of the largest side)", 1.0e-4, 1.0);
+  require_range("min_line_fraction", p.min_line_fraction, "1 (fraction of the largest side)", 0.0,
+                0.5);
+  require_range("boundary_band_fraction", p.boundary_band_fraction,
+                "1 (fraction of the largest side)", 0.0, 0.05);
+  require_range("min_fragment_area_fraction", p.min_fragment_area_fraction,
+                "1 (fraction of the parent's area)", 0.0, 0.49);
+  require_range("min_fragment_width_fraction", p.min_fragment_width_fraction,
+                "1 (fraction of the parent's largest side)", 0.0, 0.45);
+  require_range("generation_limit", p.generation_limit, "generations", 0, 64);
+  require_range("check_interval", p.check_interval, "steps", 1, 1.0e9);
+}
+
+const char* fragment_time_step_name(FragmentTimeStep f) noexcept {
+  switch (f) {
+    case FragmentTimeStep::adaptive: return "adaptive";
+    case FragmentTimeStep::mass_scaling: return "mass_scaling";
+    case FragmentTimeStep::refuse: return "refuse";
+  }
+  return "?";
+}
+
+FragmentTimeStep parse_fragment_time_step(const std::string& name, const std::string& field) {
+  for (FragmentTimeStep f : {FragmentTimeStep::adaptive, FragmentTimeStep::mass_scaling, FragmentTimeStep::refuse})
+    if (name == fragment_time_step_name(f)) return f;
+  throw Error(ErrorCode::invalid_input,
+              fmt::format("{} = '{}' is not a fragment time-step rule; allowed: adaptive (the step "
+                          "adapts to the smallest fragment), mass_scaling (a fragment's inertia is "
+                          "raised to fit the step), refuse (the split is refused)",
+                          field, name),
+              ErrorSubject{field, name, ""});
 }
 
 }  // namespace rubble

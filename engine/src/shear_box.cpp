@@ -10,12 +10,7 @@
 
 namespace rubble {
 
-// ---- validation ------------------------------------------------------------------------------
-
 namespace {
-// Fill mode deposits enough blocks for a surface at H + 2 h at this porosity: denser than any
-// random packing of these rectangles (φ ≈ 0.2-0.3 measured), so the box always overfills.
-constexpr double kFillPorosity = 0.15;
 // A stored packing is released again until a release moves no block more than this fraction of
 // a block height (a quarter of the 1 % that the tests allow a released packing over 0.2 s), or
 // than kReleaseDriftFloor: the elastic rebalancing of the overlaps when the friction springs
@@ -23,151 +18,6 @@ constexpr double kFillPorosity = 0.15;
 constexpr double kReleaseDrift = 0.0025;
 constexpr double kReleaseDriftFloor = 2.5e-5;  // m
 }  // namespace
-
-int PackingParams::block_count() const {
-  const double v_block = block.width * block.height * block.thickness;
-  if (fills_to_height())
-    return static_cast<int>(std::ceil((1.0 - kFillPorosity) * box_length * (box_height + 2.0 * block.height) *
-                                      block.thickness / v_block));
-  return static_cast<int>(std::lround((1.0 - target_porosity) * box_length * box_height * block.thickness / v_block));
-}
-
-void validate(const PackingParams& p) {
-  require_range("particles.width", p.block.width, "m", 1.0e-3, 1.0);
-  require_range("particles.height", p.block.height, "m", 1.0e-3, 1.0);
-  require_range("box.thickness", p.block.thickness, "m", 1.0e-3, 1.0);
-  require_range("box.length", p.box_length, "m", 0.05, 50.0);
-  require_range("box.height", p.box_height, "m", 0.02, 10.0);
-  const double diag = std::hypot(p.block.width, p.block.height);
-  if (p.box_length < 2.0 * diag)
-    throw Error(ErrorCode::invalid_input,
-                fmt::format("box.length = {} m is smaller than two block diagonals ({:.4g} m for a {} x {} m block)",
-                            p.box_length, 2.0 * diag, p.block.width, p.block.height),
-                ErrorSubject{"box.length", fmt::format("{}", p.box_length), "m"});
-  if (p.box_height < 2.0 * diag)
-    throw Error(ErrorCode::invalid_input,
-                fmt::format("box.height = {} m is smaller than two block diagonals ({:.4g} m for a {} x {} m block)",
-                            p.box_height, 2.0 * diag, p.block.width, p.block.height),
-                ErrorSubject{"box.height", fmt::format("{}", p.box_height), "m"});
-  if (!p.fills_to_height()) require_range("packing.porosity", p.target_porosity, "1 (0 or absent: fill the box to its height)", 0.05, 0.8);
-  require_range("packing.porosity_tolerance", p.porosity_tolerance, "1", 1.0e-4, 0.2);
-  require_range("packing.deposition_friction", p.deposition_friction, "1", 0.0, 10.0);
-  require_range("packing.deposition_damping", p.deposition_damping, "1/s", 0.0, 1000.0);
-  require_range("packing.vibration_amplitude", p.vibration_amplitude, "m", 0.0, 0.5 * p.block.height);
-  require_range("packing.vibration_frequency", p.vibration_frequency, "Hz", 0.1, 1000.0);
-  require_range("packing.vibration_time", p.vibration_time, "s", 0.0, 1000.0);
-  require_range("packing.vibration_burst", p.vibration_burst, "s", 1.0e-3, 100.0);
-  require_range("packing.vibration_time_limit", p.vibration_time_limit, "s", 0.0, 1000.0);
-  require_range("packing.deposition_time_limit", p.deposition_time_limit, "s", 0.01, 1000.0);
-  require_range("packing.settle_time_limit", p.settle_time_limit, "s", 0.01, 1000.0);
-  require_range("packing.settle_kinetic_energy", p.settle_kinetic_energy, "J", 1.0e-15, 1.0);
-  require_range("packing.rest_speed", p.rest_speed, "m/s", 1.0e-7, 1.0);
-  const int n = p.block_count();
-  if (n < 2 || n > 2'000'000)
-    throw Error(ErrorCode::invalid_input,
-                p.fills_to_height()
-                    ? fmt::format("filling the box to its height takes up to {} blocks; allowed 2 to 2000000", n)
-                    : fmt::format("the box holds n = round((1 - porosity) L H / (w h)) = {} blocks; allowed 2 to 2000000", n));
-  validate(p.engine);
-}
-
-void validate(const Fidelity& f) {
-  if (f.mode != "prism")
-    throw Error(ErrorCode::invalid_input,
-                fmt::format("fidelity.mode = '{}' is not available; allowed: prism", f.mode),
-                ErrorSubject{"fidelity.mode", f.mode, ""});
-  require_range("fidelity.time_step", f.time_step, "s", 1.0e-9, 1.0e-2);
-  require_range("fidelity.time_step_fraction", f.time_step_fraction, "1", 0.0, 0.7);
-  if (f.time_step_fraction != 0.0) require_range("fidelity.time_step_fraction", f.time_step_fraction, "1", 0.01, 0.7);
-  require_range("fidelity.shear_rate", f.shear_rate, "m/s", 1.0e-4, 10.0);
-  require_range("fidelity.breakage_check_interval", f.breakage_check_interval, "steps", 1, 100000);
-  require_range("fidelity.mesh_spacing", f.mesh_spacing, "1 (fraction of w)", 1.0e-3, 1.0);
-  require_range("fidelity.sample_interval", f.sample_interval, "m", 1.0e-6, 0.1);
-  require_range("fidelity.max_shear_displacement", f.max_shear_displacement, "m", 1.0e-4, 10.0);
-  parse_fragment_time_step(f.fragment_time_step, "fidelity.fragment_time_step");
-  if (f.sample_interval > f.max_shear_displacement)
-    throw Error(ErrorCode::invalid_input,
-                fmt::format("fidelity.sample_interval = {} m is larger than fidelity.max_shear_displacement = {} m",
-                            f.sample_interval, f.max_shear_displacement),
-                ErrorSubject{"fidelity.sample_interval", fmt::format("{}", f.sample_interval), "m"});
-}
-
-void validate(const ShearRunParams& p) {
-  validate(p.packing);
-  validate(p.engine);
-  validate(p.fidelity);
-  validate(p.breakage);
-  require_range("loading.pressure", p.confining_pressure, "Pa", 0.0, 1.0e8);
-  require_range("loading.lid_mass", p.lid_mass, "kg", 1.0e-3, 1.0e4);
-  require_range("loading.lid_thickness", p.lid_thickness, "m", 1.0e-3, 1.0);
-  require_range("loading.consolidation_time_limit", p.consolidation_time_limit, "s", 0.0, 1000.0);
-  require_range("loading.consolidation_min_time", p.consolidation_min_time, "s", 0.0, 1000.0);
-  require_range("loading.load_ramp_time", p.consolidation_ramp_time, "s", 0.0, 100.0);
-  require_range("loading.lid_rest_velocity", p.lid_rest_velocity, "m/s", 1.0e-9, 10.0);
-  require_range("analysis.window", p.analysis_window, "m", 1.0e-4, 10.0);
-  require_range("output.snapshot_interval", p.snapshot_interval, "m", 0.0, 10.0);
-  if (p.fidelity.max_shear_displacement >= p.packing.box_length)
-    throw Error(ErrorCode::invalid_input,
-                fmt::format("fidelity.max_shear_displacement = {} m must be below box.length = {} m",
-                            p.fidelity.max_shear_displacement, p.packing.box_length),
-                ErrorSubject{"fidelity.max_shear_displacement", fmt::format("{}", p.fidelity.max_shear_displacement), "m"});
-  if (p.analysis_window > p.fidelity.max_shear_displacement + 1e-12)
-    throw Error(ErrorCode::invalid_input,
-                fmt::format("analysis.window = {} m is beyond fidelity.max_shear_displacement = {} m",
-                            p.analysis_window, p.fidelity.max_shear_displacement),
-                ErrorSubject{"analysis.window", fmt::format("{}", p.analysis_window), "m"});
-  if (p.snapshot_interval > 0.0 && p.snapshot_interval < p.fidelity.sample_interval)
-    throw Error(ErrorCode::invalid_input,
-                fmt::format("output.snapshot_interval = {} m is below fidelity.sample_interval = {} m",
-                            p.snapshot_interval, p.fidelity.sample_interval),
-                ErrorSubject{"output.snapshot_interval", fmt::format("{}", p.snapshot_interval), "m"});
-}
-
-std::string packing_difference(const PackingParams& a, const PackingParams& b) {
-  auto d = [](const char* field, double x, double y) -> std::string {
-    return std::memcmp(&x, &y, sizeof x) == 0 ? std::string{} : fmt::format("{}: {} vs {}", field, x, y);
-  };
-  std::string r;
-  auto first = [&](std::string s) { if (r.empty()) r = std::move(s); };
-  if (a.size_class != b.size_class) first(fmt::format("particles.size: {} vs {}", a.size_class, b.size_class));
-  first(d("particles.width", a.block.width, b.block.width));
-  first(d("particles.height", a.block.height, b.block.height));
-  first(d("box.thickness", a.block.thickness, b.block.thickness));
-  first(d("box.length", a.box_length, b.box_length));
-  first(d("box.height", a.box_height, b.box_height));
-  if (a.seed != b.seed) first(fmt::format("packing.seed: {} vs {}", a.seed, b.seed));
-  first(d("packing.porosity", a.target_porosity, b.target_porosity));
-  first(d("packing.porosity_tolerance", a.porosity_tolerance, b.porosity_tolerance));
-  first(d("packing.deposition_friction", a.deposition_friction, b.deposition_friction));
-  first(d("packing.deposition_damping", a.deposition_damping, b.deposition_damping));
-  first(d("packing.vibration_amplitude", a.vibration_amplitude, b.vibration_amplitude));
-  first(d("packing.vibration_frequency", a.vibration_frequency, b.vibration_frequency));
-  first(d("packing.vibration_time", a.vibration_time, b.vibration_time));
-  first(d("packing.vibration_burst", a.vibration_burst, b.vibration_burst));
-  first(d("packing.vibration_time_limit", a.vibration_time_limit, b.vibration_time_limit));
-  first(d("packing.deposition_time_limit", a.deposition_time_limit, b.deposition_time_limit));
-  first(d("packing.settle_time_limit", a.settle_time_limit, b.settle_time_limit));
-  first(d("packing.settle_kinetic_energy", a.settle_kinetic_energy, b.settle_kinetic_energy));
-  first(d("packing.rest_speed", a.rest_speed, b.rest_speed));
-  // Every engine parameter that shapes the packing (threads and parallel_min_items do not).
-  const EngineParams& x = a.engine;
-  const EngineParams& y = b.engine;
-  first(d("packing material density", x.density, y.density));
-  first(d("packing material youngs_modulus", x.youngs_modulus, y.youngs_modulus));
-  first(d("packing material plastic_limit", x.plastic_limit, y.plastic_limit));
-  first(d("packing material damping_ratio", x.damping_ratio, y.damping_ratio));
-  first(d("packing material tangential_stiffness_ratio", x.tangential_stiffness_ratio, y.tangential_stiffness_ratio));
-  first(d("packing material friction_particle", x.friction_particle, y.friction_particle));
-  first(d("packing material friction_wall", x.friction_wall, y.friction_wall));
-  first(d("packing time_step", x.time_step, y.time_step));
-  first(d("packing time_step_safety", x.time_step_safety, y.time_step_safety));
-  first(d("packing gravity x", x.gravity.x(), y.gravity.x()));
-  first(d("packing gravity y", x.gravity.y(), y.gravity.y()));
-  first(d("packing global_damping", x.global_damping, y.global_damping));
-  first(d("packing neighbour_skin", x.neighbour_skin, y.neighbour_skin));
-  return r;
-}
-
 
 // ---- the box ---------------------------------------------------------------------------------
 
@@ -307,21 +157,17 @@ std::uint64_t steps_for(double seconds, double dt) {
 double settle_phase(PrismWorld& world, const std::string& phase, double min_time, double time_limit,
                     double ke, const ProgressCallback& progress, double porosity = 0.0) {
   const double dt = world.params().time_step;
-  const std::uint64_t chunk = std::max<std::uint64_t>(1, steps_for(0.01, dt));
-  const std::uint64_t max_steps = steps_for(time_limit, dt);
-  const std::uint64_t min_steps = steps_for(min_time, dt);
-  const double n = std::max<double>(1.0, static_cast<double>(world.particle_count()));
-  std::uint64_t done = 0;
-  while (done < max_steps) {
-    const std::uint64_t k = std::min(chunk, max_steps - done);
-    world.run(k);
-    done += k;
-    Progress pr{.phase = phase, .time = world.time(), .porosity = porosity, .steps = world.step_count(),
-                .particles = world.particle_count()};
-    require_continue(progress, pr);
-    if (done >= min_steps && world.kinetic_energy() / n < ke) break;
-  }
-  return static_cast<double>(done) * dt;
+  const SettleResult r = settle(
+      world, SettleOptions{.max_steps = steps_for(time_limit, dt),
+                           .ke_per_particle = ke,
+                           .check_every = std::max<std::uint64_t>(1, steps_for(0.01, dt)),
+                           .min_steps = steps_for(min_time, dt),
+                           .after_chunk = [&] {
+                             require_continue(progress, Progress{.phase = phase, .time = world.time(),
+                                                                 .porosity = porosity, .steps = world.step_count(),
+                                                                 .particles = world.particle_count()});
+                           }});
+  return static_cast<double>(r.steps) * dt;
 }
 
 }  // namespace
@@ -642,121 +488,114 @@ ParticleSnapshot take_snapshot(const PrismWorld& world, double delta, ShearRunSu
   return s;
 }
 
-}  // namespace
+// ---- the shear test, phase by phase (run_shear_test) --------------------------------------
 
-ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& params,
-                              const ProgressCallback& progress) {
-  validate(params);
-  if (const std::string d = packing_difference(packing.params, params.packing); !d.empty())
-    throw Error(ErrorCode::invalid_input, fmt::format("the packing was made with other parameters ({})", d));
-  if (packing.particles.empty()) throw Error(ErrorCode::invalid_input, "the packing has no particles");
-
-  ShearRunResult result;
-  result.params = params;
+// The engine parameters of the run: its material, and Δt from the fidelity (a fraction of the
+// critical step is measured on the packing itself: it depends on the particles only).
+EngineParams run_engine_params(const Packing& packing, const ShearRunParams& params) {
   const Fidelity& fid = params.fidelity;
-  const double L = params.packing.box_length;
-  const double H = params.packing.box_height;
-  const double t = params.packing.block.thickness;
-  const double P = params.confining_pressure;
-
   EngineParams e = params.engine;
   e.time_step = fid.time_step;
   if (fid.time_step_fraction > 0.0) {
-    // The critical step depends on the particles only: measure it on the packing itself.
     PrismWorld probe(e);
-    add_particles(probe, packing.particles, t);
+    add_particles(probe, packing.particles, params.packing.block.thickness);
     e.time_step = fid.time_step_fraction * probe.critical_time_step();
   }
-  BreakageParams breakage = params.breakage;
-  breakage.check_interval = fid.breakage_check_interval;
-  breakage.mesh_spacing = fid.mesh_spacing;
+  return e;
+}
 
-  PrismWorld world(e);
-  const PackingRegion region = packing_region(params.packing);
-  const ShearBoxWalls walls = add_shear_box(world, L, H, region.wall_top, fid.max_shear_displacement);
-  add_particles(world, packing.particles, t);
-  world.set_breakage(breakage);
-  world.set_fragment_time_step(parse_fragment_time_step(fid.fragment_time_step, "fidelity.fragment_time_step"));
-  result.summary.fragment_time_step = fid.fragment_time_step;
-  result.summary.initial_particles = world.particle_count();
-
-  const double overlap_limit = kOverlapLimitFraction * std::min(params.packing.block.width, params.packing.block.height);
-
-  // Release: the packing comes to rest at the run's own material (breakage active) before the
-  // lid is placed. A packing made with the same material is at rest already and this takes
-  // 0.02 s; another material (the E = 10 GPa case) rebalances its overlaps here.
-  {
-    const Rest rest = come_to_rest(world, "release", 0.02, params.packing.settle_time_limit,
-                                   params.packing.rest_speed, progress, packing.porosity);
-    result.summary.release_time = rest.time;
-    if (!rest.reached)
-      throw Error(ErrorCode::numerical_blowup,
-                  fmt::format("the packing did not come to rest at the run's material within packing.settle_time_limit "
-                              "= {} s: a particle still moves at {:.3g} m/s, above packing.rest_speed = {} m/s",
-                              params.packing.settle_time_limit, rest.speed, params.packing.rest_speed));
-  }
-
-  // The lid, resting on the highest particle point, when there is a confining pressure: with
-  // P = 0 there is nothing for it to do (the engine models only what the scene requires).
+// What the phases share: the world, its walls, the lid (-1: none) and its loads.
+struct ShearScene {
+  PrismWorld& world;
+  const ShearBoxWalls& walls;
   int lid = -1;
-  const double full_load = P * L * t;  // N at δ = 0 in both load modes
-  const double lid_weight = params.lid_mass * -e.gravity.y();
-  const double start_load = std::min(full_load, lid_weight);
-  if (P > 0.0) {
-    double top = 0.0;
-    for (const ConvexPolygon& s : world.world_shapes()) top = std::max(top, bounding_box(s).hi.y());
-    const ConvexPolygon plate = ConvexPolygon::box(kLidClearance, top, L - kLidClearance, top + params.lid_thickness);
-    lid = static_cast<int>(world.add_lid("lid", plate, params.lid_mass, start_load));
-    world.set_lid_follow(static_cast<std::uint32_t>(lid), static_cast<int>(walls.upper_left));
-    world.set_lid_rotation_free(static_cast<std::uint32_t>(lid), params.lid_rotation == LidRotation::free);
+  double full_load = 0.0;   // P L t, N at δ = 0 in both load modes
+  double start_load = 0.0;  // the lid's weight, or P L t when that is less, N
+  double overlap_limit = 0.0;
+  double lid_height() const {
+    return lid < 0 ? 0.0 : world.boundary(static_cast<std::uint32_t>(lid)).position.y() - 0.5 * lid_thickness;
   }
-  auto lid_height = [&]() {
-    return lid < 0 ? 0.0 : world.boundary(static_cast<std::uint32_t>(lid)).position.y() - 0.5 * params.lid_thickness;
-  };
+  double lid_thickness = 0.0;
+};
 
-  // Consolidation: the load grows linearly from the lid's own weight to P L t over the ramp
-  // time (applied at once, N would drop the lid onto the rubble like a hammer: a 1 kg lid under
-  // 138 N starts at 14 g), then holds until the lid (or, without one, the bed) is at rest.
-  // Time-based throughout: the adaptive fragment rule may lower Δt on the way.
-  {
-    const double t0 = world.time();
-    const double ramp = params.consolidation_ramp_time;
-    const double end = ramp + params.consolidation_time_limit;
-    const double min_end = ramp + params.consolidation_min_time;
-    const double n = static_cast<double>(world.particle_count());
-    while (world.time() - t0 < end - 0.5 * world.time_step()) {
-      const double chunk_end = std::min(world.time() - t0 + 0.005, end);
-      while (world.time() - t0 < chunk_end - 0.5 * world.time_step()) {
-        if (lid >= 0 && world.time() - t0 < ramp + world.time_step()) {
-          // N at the end of this step.
-          const double f = ramp <= 0.0 ? 1.0 : std::min(1.0, (world.time() - t0 + world.time_step()) / ramp);
-          world.set_lid_load(static_cast<std::uint32_t>(lid), start_load + (full_load - start_load) * f);
-        }
-        world.step();
-        if (world.max_overlap_depth() > overlap_limit)
-          check_overlap(world, world.max_overlap_depth(), params, "consolidation", 0.0);
+// Release: the packing comes to rest at the run's own material (breakage active) before the
+// lid is placed. A packing made with the same material is at rest already and this takes
+// 0.02 s; another material (the E = 10 GPa case) rebalances its overlaps here. Returns the time.
+double release(PrismWorld& world, const Packing& packing, const ShearRunParams& params,
+               const ProgressCallback& progress) {
+  const Rest rest = come_to_rest(world, "release", 0.02, params.packing.settle_time_limit, params.packing.rest_speed,
+                                 progress, packing.porosity);
+  if (!rest.reached)
+    throw Error(ErrorCode::numerical_blowup,
+                fmt::format("the packing did not come to rest at the run's material within packing.settle_time_limit "
+                            "= {} s: a particle still moves at {:.3g} m/s, above packing.rest_speed = {} m/s",
+                            params.packing.settle_time_limit, rest.speed, params.packing.rest_speed));
+  return rest.time;
+}
+
+// The lid, resting on the highest particle point, when there is a confining pressure: with
+// P = 0 there is nothing for it to do (the engine models only what the scene requires).
+void place_lid(ShearScene& sc, const ShearRunParams& params) {
+  const double L = params.packing.box_length;
+  if (!(params.confining_pressure > 0.0)) return;
+  double top = 0.0;
+  for (const ConvexPolygon& s : sc.world.world_shapes()) top = std::max(top, bounding_box(s).hi.y());
+  const ConvexPolygon plate = ConvexPolygon::box(kLidClearance, top, L - kLidClearance, top + params.lid_thickness);
+  sc.lid = static_cast<int>(sc.world.add_lid("lid", plate, params.lid_mass, sc.start_load));
+  sc.world.set_lid_follow(static_cast<std::uint32_t>(sc.lid), static_cast<int>(sc.walls.upper_left));
+  sc.world.set_lid_rotation_free(static_cast<std::uint32_t>(sc.lid), params.lid_rotation == LidRotation::free);
+}
+
+// Consolidation: the load grows linearly from the lid's own weight to P L t over the ramp
+// time (applied at once, N would drop the lid onto the rubble like a hammer: a 1 kg lid under
+// 138 N starts at 14 g), then holds until the lid (or, without one, the bed) is at rest.
+// Time-based throughout: the adaptive fragment rule may lower Δt on the way. Returns the time.
+double consolidate(ShearScene& sc, const Packing& packing, const ShearRunParams& params,
+                   const ProgressCallback& progress) {
+  PrismWorld& world = sc.world;
+  const int lid = sc.lid;
+  const double t0 = world.time();
+  const double ramp = params.consolidation_ramp_time;
+  const double end = ramp + params.consolidation_time_limit;
+  const double min_end = ramp + params.consolidation_min_time;
+  const double n = static_cast<double>(world.particle_count());
+  while (world.time() - t0 < end - 0.5 * world.time_step()) {
+    const double chunk_end = std::min(world.time() - t0 + 0.005, end);
+    while (world.time() - t0 < chunk_end - 0.5 * world.time_step()) {
+      if (lid >= 0 && world.time() - t0 < ramp + world.time_step()) {
+        // N at the end of this step.
+        const double f = ramp <= 0.0 ? 1.0 : std::min(1.0, (world.time() - t0 + world.time_step()) / ramp);
+        world.set_lid_load(static_cast<std::uint32_t>(lid), sc.start_load + (sc.full_load - sc.start_load) * f);
       }
-      check_overlap(world, world.max_overlap_depth(), params, "consolidation", 0.0);
-      require_continue(progress, Progress{.phase = "consolidation", .time = world.time(),
-                                          .max_shear_displacement = fid.max_shear_displacement,
-                                          .porosity = packing.porosity, .steps = world.step_count(),
-                                          .particles = world.particle_count(),
-                                          .breakage_events = world.breakage_events().size()});
-      if (world.time() - t0 < min_end - 0.5 * world.time_step()) continue;
-      const bool lid_still = lid < 0 || world.boundary(static_cast<std::uint32_t>(lid)).current_velocity.norm() < params.lid_rest_velocity;
-      if (lid_still && world.kinetic_energy() / n < params.packing.settle_kinetic_energy) break;
+      world.step();
+      if (world.max_overlap_depth() > sc.overlap_limit)
+        check_overlap(world, world.max_overlap_depth(), params, "consolidation", 0.0);
     }
-    result.summary.consolidation_time = world.time() - t0;
+    check_overlap(world, world.max_overlap_depth(), params, "consolidation", 0.0);
+    require_continue(progress, Progress{.phase = "consolidation", .time = world.time(),
+                                        .max_shear_displacement = params.fidelity.max_shear_displacement,
+                                        .porosity = packing.porosity, .steps = world.step_count(),
+                                        .particles = world.particle_count(),
+                                        .breakage_events = world.breakage_events().size()});
+    if (world.time() - t0 < min_end - 0.5 * world.time_step()) continue;
+    const bool lid_still = lid < 0 || world.boundary(static_cast<std::uint32_t>(lid)).current_velocity.norm() < params.lid_rest_velocity;
+    if (lid_still && world.kinetic_energy() / n < params.packing.settle_kinetic_energy) break;
   }
-  result.summary.lid_height_consolidated = lid_height();
-  result.summary.porosity_consolidated =
-      measure_porosity(world, L, t, std::max(params.packing.block.width, params.packing.block.height)).porosity;
-  result.summary.time_step = e.time_step;  // the nominal Δt; breakage.smallest_time_step the smallest used
-  result.summary.critical_time_step = world.critical_time_step();
-  result.summary.shear_start_time = world.time();
-  result.summary.breakage_events_before_shearing = world.breakage_events().size();
+  return world.time() - t0;
+}
 
-  // Shearing: the upper half moves at δ̇; samples are interval means over Δδ.
+// Shearing: the upper half moves at δ̇; samples are interval means over Δδ, into result.series
+// (and result.snapshots).
+void shear(ShearScene& sc, const Packing& packing, const ShearRunParams& params, const ProgressCallback& progress,
+           ShearRunResult& result) {
+  PrismWorld& world = sc.world;
+  const ShearBoxWalls& walls = sc.walls;
+  const int lid = sc.lid;
+  const Fidelity& fid = params.fidelity;
+  const double L = params.packing.box_length;
+  const double t = params.packing.block.thickness;
+  const double P = params.confining_pressure;
+  const double overlap_limit = sc.overlap_limit;
   const std::uint32_t upper[] = {walls.upper_left, walls.upper_right, walls.upper_flange};
   for (std::uint32_t b : upper) world.set_boundary_velocity(b, Vec2(fid.shear_rate, 0.0));
   const double x0 = world.boundary(walls.upper_left).position.x();
@@ -796,7 +635,7 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
       span += dt;
       sum_s += -fx * dt;
       sum_n += (lid >= 0 ? load : 0.0) * dt;
-      sum_h += lid_height() * dt;
+      sum_h += sc.lid_height() * dt;
       sum_r += (lid >= 0 ? world.boundary(static_cast<std::uint32_t>(lid)).orientation : 0.0) * dt;
       sum_f += -world.boundary(walls.floor).contact_force.y() * dt;
       sum_ke += world.kinetic_energy() * dt;
@@ -832,7 +671,14 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
                                         .particles = world.particle_count(),
                                         .breakage_events = world.breakage_events().size()});
   }
+}
 
+// The run's summary from its series, events and counters (result.summary's consolidation
+// values are set already).
+void summarise(const ShearScene& sc, const Packing& packing, const ShearRunParams& params, ShearRunResult& result) {
+  const PrismWorld& world = sc.world;
+  const int lid = sc.lid;
+  const ShearSeries& s = result.series;
   result.events = world.breakage_events();
   ShearRunSummary& sum = result.summary;
   const double window = std::min(params.analysis_window, s.shear_displacement.back());
@@ -849,6 +695,57 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
   sum.breakage = world.breakage_counters();
   sum.geometry_dimension = PrismMode::dim;
   sum.lids = lid < 0 ? 0 : 1;
+}
+
+}  // namespace
+
+ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& params,
+                              const ProgressCallback& progress) {
+  validate(params);
+  if (const std::string d = packing_difference(packing.params, params.packing); !d.empty())
+    throw Error(ErrorCode::invalid_input, fmt::format("the packing was made with other parameters ({})", d));
+  if (packing.particles.empty()) throw Error(ErrorCode::invalid_input, "the packing has no particles");
+
+  ShearRunResult result;
+  result.params = params;
+  const Fidelity& fid = params.fidelity;
+  const double L = params.packing.box_length;
+  const double H = params.packing.box_height;
+  const double t = params.packing.block.thickness;
+
+  const EngineParams e = run_engine_params(packing, params);
+  BreakageParams breakage = params.breakage;
+  breakage.check_interval = fid.breakage_check_interval;
+  breakage.mesh_spacing = fid.mesh_spacing;
+
+  PrismWorld world(e);
+  const PackingRegion region = packing_region(params.packing);
+  const ShearBoxWalls walls = add_shear_box(world, L, H, region.wall_top, fid.max_shear_displacement);
+  add_particles(world, packing.particles, t);
+  world.set_breakage(breakage);
+  world.set_fragment_time_step(parse_fragment_time_step(fid.fragment_time_step, "fidelity.fragment_time_step"));
+  result.summary.fragment_time_step = fid.fragment_time_step;
+  result.summary.initial_particles = world.particle_count();
+
+  ShearScene sc{.world = world, .walls = walls};
+  sc.overlap_limit = kOverlapLimitFraction * std::min(params.packing.block.width, params.packing.block.height);
+  sc.full_load = params.confining_pressure * L * t;
+  sc.start_load = std::min(sc.full_load, params.lid_mass * -e.gravity.y());
+  sc.lid_thickness = params.lid_thickness;
+
+  result.summary.release_time = release(world, packing, params, progress);
+  place_lid(sc, params);
+  result.summary.consolidation_time = consolidate(sc, packing, params, progress);
+  result.summary.lid_height_consolidated = sc.lid_height();
+  result.summary.porosity_consolidated =
+      measure_porosity(world, L, t, std::max(params.packing.block.width, params.packing.block.height)).porosity;
+  result.summary.time_step = e.time_step;  // the nominal Δt; breakage.smallest_time_step the smallest used
+  result.summary.critical_time_step = world.critical_time_step();
+  result.summary.shear_start_time = world.time();
+  result.summary.breakage_events_before_shearing = world.breakage_events().size();
+
+  shear(sc, packing, params, progress, result);
+  summarise(sc, packing, params, result);
   return result;
 }
 

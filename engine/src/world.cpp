@@ -10,9 +10,12 @@
 #include <fmt/format.h>
 
 #include "rubble/error.hpp"
+#include "parallel.hpp"
 
 namespace rubble {
 namespace {
+
+using detail::parallel_for;
 
 inline void fnv(std::uint64_t& h, const void* data, std::size_t n) noexcept {
   const auto* p = static_cast<const unsigned char*>(data);
@@ -27,40 +30,8 @@ std::size_t bytes_of(const std::vector<T>& v) noexcept {
   return v.capacity() * sizeof(T);
 }
 
-// f(i) for i in [0, n): serially when one thread is asked for or the loop is short (entering an
-// OpenMP region costs microseconds, a whole step of a 260-block bed about 60), otherwise over
-// `threads` threads. Each i writes only its own data, so the result is the same either way.
-template <class F>
-void parallel_for(int n, int threads, int min_parallel, F&& f) {
-  if (threads <= 1 || n < min_parallel) {
-    for (int i = 0; i < n; ++i) f(i);
-    return;
-  }
-#pragma omp parallel for schedule(static) num_threads(threads)
-  for (int i = 0; i < n; ++i) f(i);
-}
 
 }  // namespace
-
-const char* fragment_time_step_name(FragmentTimeStep f) noexcept {
-  switch (f) {
-    case FragmentTimeStep::adaptive: return "adaptive";
-    case FragmentTimeStep::mass_scaling: return "mass_scaling";
-    case FragmentTimeStep::refuse: return "refuse";
-  }
-  return "?";
-}
-
-FragmentTimeStep parse_fragment_time_step(const std::string& name, const std::string& field) {
-  for (FragmentTimeStep f : {FragmentTimeStep::adaptive, FragmentTimeStep::mass_scaling, FragmentTimeStep::refuse})
-    if (name == fragment_time_step_name(f)) return f;
-  throw Error(ErrorCode::invalid_input,
-              fmt::format("{} = '{}' is not a fragment time-step rule; allowed: adaptive (the step "
-                          "adapts to the smallest fragment), mass_scaling (a fragment's inertia is "
-                          "raised to fit the step), refuse (the split is refused)",
-                          field, name),
-              ErrorSubject{field, name, ""});
-}
 
 template <class Mode>
 World<Mode>::World(const EngineParams& params) : params_(params) {
@@ -77,12 +48,12 @@ template <class Mode>
 std::uint32_t World<Mode>::add_particle(const Shape& world_shape, double thickness, const Vec& velocity,
                                         AngularVelocity angular_velocity) {
   const std::size_t index = position_.size();
-  validate(world_shape, fmt::format("particle {}: shape", index));
+  Mode::validate(world_shape, fmt::format("particle {}: shape", index));
   require_positive(fmt::format("particle {}: thickness", index), thickness, "m");
   grow_particle_arrays(thickness);
   const auto i = static_cast<std::uint32_t>(index);
   set_particle_shape(i, world_shape, velocity, angular_velocity,
-                     params_.density * thickness * area(world_shape), 0);
+                     Mode::mass(world_shape, thickness, params_.density), 0);
   original_width_[i] = longest_edge_[i];
   rebuild_requested_ = true;
   if (initialized_) check_time_step();
@@ -122,21 +93,19 @@ void World<Mode>::grow_particle_arrays(double thickness) {
 template <class Mode>
 void World<Mode>::set_particle_shape(std::uint32_t i, const Shape& world_shape, const Vec& velocity,
                                      AngularVelocity angular_velocity, double mass, int generation) {
-  const Vec c = centroid(world_shape);
-  const Shape body = translated(world_shape, -c);
-  const double a = area(body);
+  const Vec c = Mode::centroid(world_shape);
+  const Shape body = Mode::translated(world_shape, -c);
   position_[i] = c;
   orientation_[i] = Orientation{};
   velocity_[i] = velocity;
   angular_velocity_[i] = angular_velocity;
   mass_[i] = mass;
   inv_mass_[i] = 1.0 / mass;
-  // Polar moment of the uniform prism, scaled to the given mass.
-  inertia_[i] = mass * polar_moment(body) / a;
+  inertia_[i] = Mode::inertia(body, mass);
   inv_inertia_[i] = 1.0 / inertia_[i];
-  length_scale_[i] = std::sqrt(a / M_PI);
-  radius_[i] = circumradius(body, Vec2::Zero());
-  longest_edge_[i] = longest_edge(body);
+  length_scale_[i] = Mode::length_scale(body);
+  radius_[i] = Mode::radius(body);
+  longest_edge_[i] = Mode::longest_edge(body);
   body_shape_[i] = body;
   world_shape_[i] = world_shape;
   box_[i] = Mode::bounds(world_shape);
@@ -148,15 +117,15 @@ void World<Mode>::set_particle_shape(std::uint32_t i, const Shape& world_shape, 
 
 template <class Mode>
 std::uint32_t World<Mode>::add_boundary(Boundary<Mode> b, const Shape& world_shape) {
-  validate(world_shape, fmt::format("boundary '{}': shape", b.name));
-  const Vec c = centroid(world_shape);
-  b.shape = translated(world_shape, -c);
+  Mode::validate(world_shape, fmt::format("boundary '{}': shape", b.name));
+  const Vec c = Mode::centroid(world_shape);
+  b.shape = Mode::translated(world_shape, -c);
   b.position = c;
   b.world_shape = world_shape;
   b.box = Mode::bounds(world_shape);
   boundary_ref_position_.push_back(c);
   boundary_ref_orientation_.push_back(Orientation{});
-  boundary_radius_.push_back(circumradius(b.shape, Vec2::Zero()));
+  boundary_radius_.push_back(Mode::radius(b.shape));
   boundaries_.push_back(std::move(b));
   rebuild_requested_ = true;
   return static_cast<std::uint32_t>(boundaries_.size() - 1);
@@ -190,8 +159,7 @@ std::uint32_t World<Mode>::add_lid(const std::string& name, const Shape& world_s
   b.name = name;
   b.kind = BoundaryKind::lid;
   b.mass = mass;
-  const double a = area(world_shape);
-  b.inertia = mass * polar_moment(world_shape) / a;
+  b.inertia = Mode::inertia(world_shape, mass);
   const std::uint32_t k = add_boundary(std::move(b), world_shape);
   set_lid_load(k, load);
   return k;
@@ -277,29 +245,14 @@ void World<Mode>::set_breakage(const BreakageParams& breakage) {
 // ---------------------------------------------------------------------------------------------
 // Time step
 
-namespace {
-// The critical step of a prism of this shape, thickness and (inertial) mass.
-double critical_step(const EngineParams& e, const ConvexPolygon& shape, double thickness, double mass) {
-  const double zeta = e.damping_ratio;
-  const double damping_factor = std::sqrt(1.0 + zeta * zeta) - zeta;
-  const double a = area(shape);
-  const double face = longest_edge(shape) * thickness;
-  const double k = contact_stiffness(e.youngs_modulus, face, std::sqrt(a / M_PI));
-  // A block pressed on two opposite faces (a bed under a lid, a column of blocks) oscillates at
-  // omega^2 = 2 k / m, not k / m: the one-contact step let settled beds ring with period two at
-  // 0.6-0.7 of it (the extremes tests), so the estimate is of the two-face mode.
-  return 2.0 * std::sqrt(mass / (2.0 * k)) * damping_factor;
-}
-}  // namespace
-
 template <class Mode>
 double World<Mode>::critical_time_step_of(const Shape& shape, double thickness) const {
-  return critical_step(params_, shape, thickness, params_.density * thickness * area(shape));
+  return Mode::critical_time_step(params_, shape, thickness, Mode::mass(shape, thickness, params_.density));
 }
 
 template <class Mode>
 double World<Mode>::critical_time_step_of_particle(std::uint32_t i) const {
-  return critical_step(params_, body_shape_[i], thickness_[i], mass_[i]);
+  return Mode::critical_time_step(params_, body_shape_[i], thickness_[i], mass_[i]);
 }
 
 template <class Mode>
@@ -308,29 +261,6 @@ double World<Mode>::critical_time_step() const {
   for (std::size_t i = 0; i < position_.size(); ++i)
     dt = std::min(dt, critical_time_step_of_particle(static_cast<std::uint32_t>(i)));
   return dt;
-}
-
-template <class Mode>
-void World<Mode>::fit_fragment_to_time_step(std::uint32_t i) {
-  const double allowed = params_.time_step_safety * critical_time_step_of_particle(i);
-  const double dt = params_.time_step;
-  if (dt <= allowed) return;
-  if (fragment_time_step_ == FragmentTimeStep::adaptive) {
-    params_.time_step = allowed;
-    ++breakage_counters_.time_step_reductions;
-  } else if (fragment_time_step_ == FragmentTimeStep::mass_scaling) {
-    // dt_crit grows as sqrt(m): the factor (dt / allowed)^2 makes the fragment's step exactly
-    // dt / safety; a hair more so that rounding cannot leave it just below.
-    const double factor = (dt / allowed) * (dt / allowed) * (1.0 + 1e-12);
-    const double added = mass_[i] * (factor - 1.0);
-    breakage_counters_.added_mass += added;
-    ++breakage_counters_.mass_scaled_fragments;
-    mass_[i] += added;
-    inv_mass_[i] = 1.0 / mass_[i];
-    inertia_[i] *= factor;
-    inv_inertia_[i] = 1.0 / inertia_[i];
-    gravity_scale_[i] /= factor;
-  }
 }
 
 template <class Mode>
@@ -498,62 +428,14 @@ void World<Mode>::rebuild_neighbours() {
 
   pairs_scratch_.clear();
   if (n > 0) {
-    // Grid cells at least as large as the largest inflated box, so that overlapping boxes have
-    // their centres in the same or adjacent cells.
-    Vec2 lo(std::numeric_limits<double>::infinity(), std::numeric_limits<double>::infinity());
-    Vec2 hi = -lo;
-    double cell = 0.0;
-    for (std::size_t i = 0; i < n; ++i) {
-      const Vec2 c = 0.5 * (box_[i].lo + box_[i].hi);
-      lo = lo.cwiseMin(c);
-      hi = hi.cwiseMax(c);
-      const Vec2 ext = box_[i].hi - box_[i].lo;
-      cell = std::max(cell, std::max(ext.x(), ext.y()) + 2.0 * margin);
-    }
-    const double max_cells = std::max<double>(16.0, 4.0 * static_cast<double>(n));
-    auto cells_for = [&](double c) {
-      return std::make_pair(static_cast<long>((hi.x() - lo.x()) / c) + 1, static_cast<long>((hi.y() - lo.y()) / c) + 1);
-    };
-    auto [nx, ny] = cells_for(cell);
-    while (static_cast<double>(nx) * static_cast<double>(ny) > max_cells) {
-      cell *= 1.5;
-      std::tie(nx, ny) = cells_for(cell);
-    }
-    const std::size_t ncell = static_cast<std::size_t>(nx * ny);
-    grid_cell_of_.resize(n);
-    grid_cell_start_.assign(ncell + 1, 0);
-    grid_order_.resize(n);
-    auto cell_xy = [&](std::size_t i) {
-      const Vec2 c = 0.5 * (box_[i].lo + box_[i].hi);
-      long cx = std::clamp(static_cast<long>((c.x() - lo.x()) / cell), 0L, nx - 1);
-      long cy = std::clamp(static_cast<long>((c.y() - lo.y()) / cell), 0L, ny - 1);
-      return std::make_pair(cx, cy);
-    };
-    for (std::size_t i = 0; i < n; ++i) {
-      auto [cx, cy] = cell_xy(i);
-      grid_cell_of_[i] = static_cast<std::uint32_t>(cy * nx + cx);
-      ++grid_cell_start_[grid_cell_of_[i] + 1];
-    }
-    for (std::size_t c = 0; c < ncell; ++c) grid_cell_start_[c + 1] += grid_cell_start_[c];
-    {
-      std::vector<std::uint32_t> fill(grid_cell_start_.begin(), grid_cell_start_.end() - 1);
-      for (std::size_t i = 0; i < n; ++i) grid_order_[fill[grid_cell_of_[i]]++] = static_cast<std::uint32_t>(i);
-    }
+    grid_.build(box_, margin);
     std::vector<std::uint32_t> partners;
     for (std::size_t i = 0; i < n; ++i) {
       partners.clear();
-      const Aabb2 bi = box_[i].inflated(margin);
-      auto [cx, cy] = cell_xy(i);
-      for (long y = std::max(0L, cy - 1); y <= std::min(ny - 1, cy + 1); ++y) {
-        for (long x = std::max(0L, cx - 1); x <= std::min(nx - 1, cx + 1); ++x) {
-          const std::size_t c = static_cast<std::size_t>(y * nx + x);
-          for (std::uint32_t k = grid_cell_start_[c]; k < grid_cell_start_[c + 1]; ++k) {
-            const std::uint32_t j = grid_order_[k];
-            if (j <= i) continue;
-            if (bi.overlaps(box_[j].inflated(margin))) partners.push_back(j);
-          }
-        }
-      }
+      const typename Mode::Box bi = box_[i].inflated(margin);
+      grid_.for_each_candidate(box_, i, [&](std::uint32_t j) {
+        if (j > i && bi.overlaps(box_[j].inflated(margin))) partners.push_back(j);
+      });
       std::sort(partners.begin(), partners.end());
       for (std::uint32_t j : partners) {
         ContactPair<Mode> p;
@@ -698,226 +580,6 @@ void World<Mode>::accumulate_forces() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Breakage (docs/model.md, "Breakage")
-//
-// Runs after the contact forces of the step are known. Each particle below the generation limit
-// with at least two active contacts is searched for its failure plane (in parallel: every
-// particle writes only its own result); the failures are then applied in particle order, which
-// keeps the result independent of the thread count. A split replaces the parent by one fragment
-// at its index and appends the other, hands each contact to the fragment that holds its point,
-// and re-sums the forces so that the second half-kick of the step sees the fragments.
-//
-// Time step: a candidate plane whose fragments would have a critical time step below
-// time_step / time_step_safety is refused (counted in refused_time_step); the search moves on to
-// the next failing plane, and a particle with no admissible plane does not break
-// (refused_failures). A fragment therefore never makes the run unstable.
-
-template <class Mode>
-void World<Mode>::breakage_pass() {
-  ++breakage_counters_.passes;
-  const std::size_t n = position_.size();
-  // Incidence lists of active contacts, in pair order.
-  incidence_start_.assign(n + 1, 0);
-  for (const ContactPair<Mode>& p : pairs_) {
-    if (!p.active) continue;
-    ++incidence_start_[p.i + 1];
-    if (!p.with_boundary()) ++incidence_start_[p.j + 1];
-  }
-  for (std::size_t i = 0; i < n; ++i) incidence_start_[i + 1] += incidence_start_[i];
-  incidence_.resize(incidence_start_[n]);
-  incidence_fill_.assign(incidence_start_.begin(), incidence_start_.end() - 1);
-  for (std::uint32_t k = 0; k < pairs_.size(); ++k) {
-    const ContactPair<Mode>& p = pairs_[k];
-    if (!p.active) continue;
-    incidence_[incidence_fill_[p.i]++] = k;
-    if (!p.with_boundary()) incidence_[incidence_fill_[p.j]++] = k;
-  }
-
-  const double min_dt = params_.time_step / params_.time_step_safety;
-  const bool refuse_small = fragment_time_step_ == FragmentTimeStep::refuse;
-  struct Failure {
-    std::uint32_t particle;
-    FailureSearch search;
-    std::int64_t contact_particle;
-    int contact_boundary;
-  };
-  std::vector<Failure> failures;
-  std::mutex failures_mutex;
-  std::atomic<std::uint64_t> checks{0}, candidates{0}, few{0}, gen{0}, refused{0}, refused_dt{0}, slivers{0};
-  constexpr auto relaxed = std::memory_order_relaxed;
-  // The search is the expensive part of breakage: parallel from fewer particles than the rest.
-  parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
-    const auto i = static_cast<std::uint32_t>(ii);
-    const std::uint32_t begin = incidence_start_[i], end = incidence_start_[i + 1];
-    if (end - begin < 2) {
-      few.fetch_add(1, relaxed);
-      return;
-    }
-    if (generation_[i] >= breakage_.generation_limit) {
-      gen.fetch_add(1, relaxed);
-      return;
-    }
-    // The force bound first, straight from the pair records: most particles of a bed carry
-    // far too little to fail on any line, and are done with here.
-    {
-      double sum = 0.0;
-      Vec resultant = Mode::zero();
-      for (std::uint32_t k = begin; k < end; ++k) {
-        const ContactPair<Mode>& p = pairs_[incidence_[k]];
-        sum += p.force.norm();
-        resultant += p.i == i ? Vec(-p.force) : p.force;
-      }
-      if (longest_failing_line(sum, resultant.norm(), thickness_[i], breakage_) <
-          breakage_.min_line_fraction * longest_edge_[i]) {
-        checks.fetch_add(1, relaxed);
-        return;
-      }
-    }
-    thread_local std::vector<Load> loads;
-    loads.clear();
-    for (std::uint32_t k = begin; k < end; ++k) {
-      const ContactPair<Mode>& p = pairs_[incidence_[k]];
-      // The pair stores the force on j; particle i of the pair feels the opposite.
-      loads.push_back({p.point, p.i == i ? Vec(-p.force) : p.force, static_cast<int>(incidence_[k])});
-    }
-    std::uint64_t dt_refusals = 0;
-    const double t = thickness_[i];
-    auto admissible = [&](const Shape& a, const Shape& b) {
-      if (critical_time_step_of(a, t) < min_dt || critical_time_step_of(b, t) < min_dt) {
-        ++dt_refusals;
-        return false;
-      }
-      return true;
-    };
-    FailureSearch r = find_failure_plane(world_shape_[i], t, loads, breakage_,
-                                         refuse_small ? FragmentPredicate(admissible) : FragmentPredicate{},
-                                         original_width_[i]);
-    checks.fetch_add(1, relaxed);
-    candidates.fetch_add(static_cast<std::uint64_t>(r.evaluated), relaxed);
-    refused.fetch_add(static_cast<std::uint64_t>(r.rejected), relaxed);
-    refused_dt.fetch_add(dt_refusals, relaxed);
-    slivers.fetch_add(static_cast<std::uint64_t>(r.slivers), relaxed);
-    if (r.best || r.admissible_failing > 0) {
-      Failure f{i, std::move(r), -1, -1};
-      if (f.search.best) {
-        const ContactPair<Mode>& cp = pairs_[static_cast<std::size_t>(f.search.best->contact)];
-        if (cp.with_boundary()) {
-          f.contact_boundary = static_cast<int>(cp.boundary());
-        } else {
-          f.contact_particle = static_cast<std::int64_t>(id_[cp.i == i ? cp.j : cp.i]);
-        }
-      }
-      std::lock_guard<std::mutex> lock(failures_mutex);
-      failures.push_back(std::move(f));
-    }
-  });
-  std::sort(failures.begin(), failures.end(),
-            [](const Failure& x, const Failure& y) { return x.particle < y.particle; });
-  breakage_counters_.particle_checks += checks.load();
-  breakage_counters_.candidates += candidates.load();
-  breakage_counters_.skipped_few_contacts += few.load();
-  breakage_counters_.skipped_generation += gen.load();
-  breakage_counters_.refused_planes += refused.load();
-  breakage_counters_.refused_time_step += refused_dt.load();
-  breakage_counters_.sliver_planes += slivers.load();
-
-  bool any = false;
-  for (const Failure& f : failures) {
-    const std::uint32_t i = f.particle;
-    if (!f.search.best || !f.search.fragments) {
-      ++breakage_counters_.refused_failures;
-      continue;
-    }
-    const CandidatePlane& c = *f.search.best;
-    const auto& [left, right] = *f.search.fragments;
-    // Fragment [0] (kept at index i) is the critical part: the one the failure was evaluated on.
-    const Shape& keep = c.side > 0 ? left : right;
-    const Shape& other = c.side > 0 ? right : left;
-    BreakageEvent<Mode> e;
-    e.time = time_;
-    e.shear_displacement = shear_displacement_;
-    e.parent_id = id_[i];
-    e.parent_generation = generation_[i];
-    e.plane_point = c.origin;
-    e.plane_end = c.end;
-    e.plane_normal = c.fragment_normal();
-    e.shear_stress = c.shear_stress;
-    e.normal_stress = c.normal_stress;
-    e.failure = c.failure;
-    e.contact_particle = f.contact_particle;
-    e.contact_boundary = f.contact_boundary;
-    if (!apply_split(i, keep, other, c.origin, c.end)) continue;
-    e.fragment_ids[0] = id_[i];
-    e.fragment_ids[1] = id_.back();
-    events_.push_back(e);
-    ++breakage_counters_.splits;
-    any = true;
-  }
-  if (any) accumulate_forces();
-}
-
-template <class Mode>
-bool World<Mode>::split_particle(std::uint32_t i, const Vec& a, const Vec& b) {
-  const double min_area = breakage_.min_fragment_area_fraction * area(world_shape_.at(i));
-  const auto parts = split_polygon(world_shape_[i], a, b, min_area);
-  if (!parts) return false;
-  return apply_split(i, parts->first, parts->second, a, b);
-}
-
-template <class Mode>
-bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& append, const Vec& a,
-                              const Vec& b) {
-  const Vec xp = position_[i];
-  const Vec vp = velocity_[i];
-  const AngularVelocity wp = angular_velocity_[i];
-  const double mp = mass_[i];
-  const int generation = generation_[i] + 1;
-  const double area_keep = area(keep), area_append = area(append);
-  // Exact mass conservation: the second fragment takes what the first does not.
-  const double m_keep = mp * area_keep / (area_keep + area_append);
-  const double m_append = mp - m_keep;
-  const Vec c_keep = centroid(keep), c_append = centroid(append);
-  const auto j = static_cast<std::uint32_t>(position_.size());
-
-  // Append the second fragment (same thickness), then redefine the parent as the first.
-  grow_particle_arrays(thickness_[i]);
-  set_particle_shape(i, keep, Mode::point_velocity(vp, wp, c_keep - xp), wp, m_keep, generation);
-  set_particle_shape(j, append, Mode::point_velocity(vp, wp, c_append - xp), wp, m_append, generation);
-  // A mass-scaled parent's fragments keep its ratio of weight to inertia.
-  gravity_scale_[j] = gravity_scale_[i];
-  original_width_[j] = original_width_[i];
-  fit_fragment_to_time_step(i);
-  fit_fragment_to_time_step(j);
-
-  // Contacts: those whose point lies on the appended fragment's side of the cut move to it.
-  const Vec dir = b - a;
-  const double side_append = cross(dir, c_append - a);
-  for (ContactPair<Mode>& p : pairs_) {
-    const bool involves = p.i == i || (!p.with_boundary() && p.j == i);
-    if (!involves) continue;
-    if (!p.active) continue;  // candidates without contact are found again by the rebuild
-    const double s = cross(dir, p.point - a);
-    if (s * side_append <= 0.0) continue;  // on the kept side (or on the cut: kept)
-    if (p.with_boundary()) {
-      p.i = j;
-    } else if (p.j == i) {
-      p.j = j;  // (p.i, i) -> (p.i, j), still p.i < j
-    } else {
-      // (i, q) -> (q, j): the pair's bodies swap roles, so its vectors change sign.
-      p.i = p.j;
-      p.j = j;
-      p.normal = -p.normal;
-      p.force = -p.force;
-      p.history.tangential_force = -p.history.tangential_force;
-    }
-  }
-  std::sort(pairs_.begin(), pairs_.end(),
-            [](const ContactPair<Mode>& x, const ContactPair<Mode>& y) { return x.key() < y.key(); });
-  rebuild_requested_ = true;
-  return true;
-}
-
-// ---------------------------------------------------------------------------------------------
 // Diagnostics
 
 template <class Mode>
@@ -925,8 +587,8 @@ std::string World<Mode>::describe_deepest_contact() const {
   if (deepest_pair_ < 0 || static_cast<std::size_t>(deepest_pair_) >= pairs_.size()) return "no contact";
   const ContactPair<Mode>& p = pairs_[static_cast<std::size_t>(deepest_pair_)];
   auto particle = [&](std::uint32_t i) {
-    return fmt::format("particle {} (generation {}, area {:.4g} mm^2, inertia/true mass {:.3g})", id_[i],
-                       generation_[i], 1e6 * area(body_shape_[i]), 1.0 / gravity_scale_[i]);
+    return fmt::format("particle {} (generation {}, mass {:.4g} g, inertia/true mass {:.3g})", id_[i],
+                       generation_[i], 1e3 * mass_[i] * gravity_scale_[i], 1.0 / gravity_scale_[i]);
   };
   return fmt::format("between {} and {}: overlap {:.4g} mm^3 over a contact area of {:.4g} mm^2", particle(p.i),
                      p.with_boundary() ? fmt::format("'{}'", boundaries_[p.boundary()].name) : particle(p.j),
@@ -937,8 +599,7 @@ template <class Mode>
 double World<Mode>::kinetic_energy() const {
   double e = 0.0;
   for (std::size_t i = 0; i < position_.size(); ++i) {
-    e += 0.5 * mass_[i] * velocity_[i].squaredNorm() +
-         0.5 * inertia_[i] * angular_velocity_[i] * angular_velocity_[i];
+    e += 0.5 * mass_[i] * velocity_[i].squaredNorm() + Mode::rotational_energy(inertia_[i], angular_velocity_[i]);
   }
   return e;
 }
@@ -988,7 +649,7 @@ std::size_t World<Mode>::memory_bytes() const {
          bytes_of(inv_inertia_) + bytes_of(thickness_) + bytes_of(length_scale_) + bytes_of(radius_) + bytes_of(longest_edge_) +
          bytes_of(body_shape_) + bytes_of(world_shape_) + bytes_of(box_) + bytes_of(ref_position_) +
          bytes_of(ref_orientation_) + bytes_of(id_) + bytes_of(generation_) + bytes_of(pairs_) +
-         bytes_of(pairs_scratch_) + bytes_of(grid_cell_start_) + bytes_of(grid_order_) + bytes_of(grid_cell_of_);
+         bytes_of(pairs_scratch_) + grid_.memory_bytes();
 }
 
 template class World<PrismMode>;

@@ -1,4 +1,4 @@
-#include "connection.hpp"
+#include "rubble/net/connection.hpp"
 
 #include <cerrno>
 #include <cstdio>
@@ -15,23 +15,16 @@
 
 #include <fmt/format.h>
 
-#include "printable.hpp"
+#include "rubble/net/printable.hpp"
 #include "rubble/error.hpp"
+#include "rubble/read_file.hpp"
 #include "rubble/sha256.hpp"
-#include "rubble/token_file.hpp"
+#include "rubble/net/token_file.hpp"
 
 namespace rubble::net {
 namespace {
 
 namespace fs = std::filesystem;
-
-std::string read_file(const std::string& path, const char* what) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw Error(ErrorCode::invalid_input, fmt::format("cannot read the {} file {}", what, path));
-  std::ostringstream text;
-  text << in.rdbuf();
-  return text.str();
-}
 
 // A file in the directory of the download's target, created exclusively (never an existing
 // file), removed again unless the download was placed.
@@ -158,7 +151,7 @@ Endpoint make_endpoint(const std::string& address, const std::string& token_file
       throw Error(ErrorCode::invalid_input, error.what());
     }
   }
-  if (!tls_ca_file.empty()) e.tls_ca_pem = read_file(tls_ca_file, "TLS CA");
+  if (!tls_ca_file.empty()) e.tls_ca_pem = read_file(tls_ca_file, "TLS CA file", ErrorCode::invalid_input);
   return e;
 }
 

@@ -1,4 +1,4 @@
-#include "printable.hpp"
+#include "rubble/net/printable.hpp"
 
 namespace rubble::net {
 namespace {

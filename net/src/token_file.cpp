@@ -1,4 +1,4 @@
-#include "rubble/token_file.hpp"
+#include "rubble/net/token_file.hpp"
 
 #include <fstream>
 #include <iterator>

@@ -12,8 +12,7 @@
 
 #include "result_check.hpp"
 #include "rubble/config.hpp"
-#include "rubble/polygon.hpp"
-#include "rubble/world.hpp"
+#include "rubble/contact_law.hpp"
 #include "rubble/error.hpp"
 #include "rubble/version.hpp"
 #include "rubble/wire.hpp"
@@ -136,9 +135,10 @@ double estimate_particle_steps(const ShearRunParams& p) {
   const double particles = 1.25 * p.packing.box_length * p.packing.box_height / (b.width * b.height);
   double dt = p.fidelity.time_step;
   if (p.fidelity.time_step_fraction > 0.0) {
-    const PrismWorld world(p.engine);
+    const double area = b.width * b.height;
     dt = p.fidelity.time_step_fraction *
-         world.critical_time_step_of(ConvexPolygon::rectangle(b.width, b.height), b.thickness);
+         critical_time_step(p.engine.youngs_modulus, p.engine.damping_ratio, area,
+                            std::max(b.width, b.height) * b.thickness, p.engine.density * b.thickness * area);
   }
   const double simulated = 1.0 /* release, at most */ + p.consolidation_ramp_time + p.consolidation_time_limit +
                            p.fidelity.max_shear_displacement / p.fidelity.shear_rate;

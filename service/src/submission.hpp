@@ -3,7 +3,7 @@
 // wire layer (rubble::wire::to_engine), run and packing identities.
 #include <string>
 
-#include "rubble/shear_box.hpp"
+#include "rubble/scene_params.hpp"
 #include "rubble/v1/rubble.pb.h"
 #include "store.hpp"
 

@@ -1,7 +1,6 @@
 # End-to-end: campaign expansion and artifact checksums (unit), and a real rubble-server with real rubble-worker
 # processes driven through the `rubble` client (service).
 rubble_add_test(test_campaign LABELS unit SOURCES test_campaign.cpp)
-find_package(nlohmann_json REQUIRED)
 target_link_libraries(test_campaign PRIVATE rubble_campaign nlohmann_json::nlohmann_json)
 target_compile_definitions(test_campaign PRIVATE RUBBLE_CAMPAIGNS_DIR="${PROJECT_SOURCE_DIR}/client/campaigns")
 rubble_add_test(test_sha256 LABELS unit SOURCES test_sha256.cpp)

@@ -13,11 +13,12 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
-#include "campaign.hpp"
+#include "rubble/campaign.hpp"
 #include "rubble/config.hpp"
 #include "rubble/error.hpp"
 #include "rubble/wire.hpp"
 #include "rubble/world.hpp"
+#include "../unit/expect_error.hpp"
 
 namespace {
 
@@ -251,20 +252,8 @@ TEST(Demo, IsSmall) {
 
 const char* kHeader = "name = \"bad\"\npacking_seeds = [1]\n";
 
-std::string error_of(const std::string& text) {
-  try {
-    expand_campaign(text, "bad.toml");
-  } catch (const rubble::Error& e) {
-    EXPECT_EQ(e.code(), rubble::ErrorCode::invalid_input);
-    return e.what();
-  }
-  ADD_FAILURE() << "accepted:\n" << text;
-  return {};
-}
-
-void expect_error(const std::string& text, std::initializer_list<const char*> parts) {
-  const std::string message = error_of(text);
-  for (const char* p : parts) EXPECT_NE(message.find(p), std::string::npos) << "'" << p << "' not in: " << message;
+void expect_error(const std::string& text, std::initializer_list<std::string_view> parts) {
+  rubble::checks::expect_error([&] { expand_campaign(text, "bad.toml"); }, rubble::ErrorCode::invalid_input, parts);
 }
 
 TEST(BadCampaign, UnknownTopLevelKey) {

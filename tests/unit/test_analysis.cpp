@@ -13,6 +13,7 @@
 #include "rubble/analysis.hpp"
 #include "rubble/error.hpp"
 #include "rubble/rng.hpp"
+#include "expect_error.hpp"
 
 using namespace rubble;
 
@@ -27,14 +28,7 @@ double normal(Rng& rng) {
 
 // Expects Error(invalid_input) whose message contains `field`.
 void expect_invalid(const std::function<void()>& f, const std::string& field) {
-  try {
-    f();
-    ADD_FAILURE() << "no exception; expected one naming " << field;
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), ErrorCode::invalid_input);
-    EXPECT_NE(std::string(e.what()).find(field), std::string::npos)
-        << "message '" << e.what() << "' does not name " << field;
-  }
+  checks::expect_error(f, ErrorCode::invalid_input, {field});
 }
 
 constexpr double box_length = 0.6;      // L, m

@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <cstring>
 #include <filesystem>
+#include <algorithm>
 #include <fstream>
 #include <functional>
 #include <limits>
@@ -23,6 +24,7 @@
 #include "rubble/config.hpp"
 #include "rubble/error.hpp"
 #include "rubble/params.hpp"
+#include "expect_error.hpp"
 
 using namespace rubble;
 
@@ -32,17 +34,7 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 
 bool same_bits(double a, double b) { return std::memcmp(&a, &b, sizeof a) == 0; }
 
-// Runs f, which must throw Error(code); returns its message ("" and a failure otherwise).
-std::string error_of(const std::function<void()>& f, ErrorCode code = ErrorCode::invalid_input) {
-  try {
-    f();
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), code) << e.what();
-    return e.what();
-  }
-  ADD_FAILURE() << "no rubble::Error thrown";
-  return {};
-}
+using checks::error_of;
 
 // The message of parsing `text` as "run.toml", which must be refused.
 std::string run_file_error(const std::string& text) {
@@ -51,16 +43,8 @@ std::string run_file_error(const std::string& text) {
 
 // ---- Errors as data: field, value, unit and line, without parsing the message ------------------
 
-// The Error thrown by `f` (which must throw one).
-Error caught(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    return e;
-  }
-  ADD_FAILURE() << "no rubble::Error thrown";
-  return Error(ErrorCode::io, "none");
-}
+// The Error thrown by `f` (which must throw one, of any code).
+Error caught(const std::function<void()>& f) { return checks::caught(f, std::nullopt); }
 
 TEST(RunFile, ErrorsCarryFieldValueUnitAndLineAsData) {
   // A range check in the file's reader.
@@ -589,17 +573,44 @@ ShearRunParams fully_non_default() {
   return p;
 }
 
-// A tripwire for the run identity: a field added to a parameter struct but not to the canonical
-// JSON would let two different runs share one identity. The sizes are those of this platform
-// (x86-64, libstdc++); when one changes, add the new field to the field lists of config.cpp, to
-// mutations() here and to docs/parameters.md, then update the size.
-TEST(CanonicalJson, StructSizesMatchTheFieldLists) {
+// The keys documented under each "### `[table]`" heading of docs/parameters.md, as "table.key".
+std::set<std::string> documented_keys() {
+  std::ifstream in(std::string(RUBBLE_SOURCE_DIR) + "/docs/parameters.md");
+  EXPECT_TRUE(in) << "cannot read docs/parameters.md";
+  std::set<std::string> keys;
+  std::string line, table;
+  while (std::getline(in, line)) {
+    if (line.rfind("### `[", 0) == 0) {
+      table = line.substr(6, line.find(']') - 6);
+    } else if (line.rfind("## ", 0) == 0) {
+      table.clear();
+    } else if (!table.empty() && line.rfind("| `", 0) == 0) {
+      keys.insert(table + "." + line.substr(3, line.find('`', 3) - 3));
+    }
+  }
+  return keys;
+}
+
+// The one tripwire of the parameters. A parameter lives in its struct, is read from run files by
+// config.cpp (which declares each key as it reads it: run_file_keys()), written to and read from
+// the canonical JSON (the run identity: a field missing there would let two different runs share
+// one identity) and documented in docs/parameters.md; the wire and the campaign files reuse the
+// run-file reader. The struct sizes are those of this platform (x86-64, libstdc++): when one
+// changes, add the new field to the field lists of config.cpp and to mutations() here, document
+// its key, then update the size.
+TEST(Parameters, OneTripwire) {
   EXPECT_EQ(sizeof(BlockSpec), 24u) << "BlockSpec changed";
   EXPECT_EQ(sizeof(EngineParams), 128u) << "EngineParams changed";
   EXPECT_EQ(sizeof(BreakageParams), 64u) << "BreakageParams changed";
   EXPECT_EQ(sizeof(Fidelity), 152u) << "Fidelity changed";
   EXPECT_EQ(sizeof(PackingParams), 320u) << "PackingParams changed";
   EXPECT_EQ(sizeof(ShearRunParams), 752u) << "ShearRunParams changed";
+  const std::vector<std::string> keys = run_file_keys();
+  const std::set<std::string> documented = documented_keys();
+  EXPECT_GT(keys.size(), 40u);
+  for (const std::string& k : keys) EXPECT_TRUE(documented.count(k)) << k << " is read from run files but not in docs/parameters.md";
+  for (const std::string& k : documented)
+    EXPECT_NE(std::find(keys.begin(), keys.end(), k), keys.end()) << k << " is in docs/parameters.md but no run file can set it";
 }
 
 TEST(CanonicalJson, EveryFieldChangesTheRecord) {

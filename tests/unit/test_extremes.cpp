@@ -27,6 +27,7 @@
 #include "rubble/contact_law.hpp"
 #include "rubble/error.hpp"
 #include "rubble/shear_box.hpp"
+#include "expect_error.hpp"
 
 namespace {
 
@@ -232,16 +233,8 @@ TEST_F(Extremes, ACrushingPressureStopsWithAClearErrorInsteadOfNonsense) {
   // guard the run "completed" with a porosity of −0.2 and overlaps of metres).
   ShearRunParams r = params();
   r.confining_pressure = 1.0e6;
-  try {
-    run_shear_test(*packing_, r);
-    FAIL() << "a run at P = sigma_p completed";
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), ErrorCode::numerical_blowup);
-    const std::string m = e.what();
-    EXPECT_NE(m.find("overlap"), std::string::npos) << m;
-    EXPECT_NE(m.find("loading.pressure = 1000000 Pa"), std::string::npos) << m;
-    EXPECT_NE(m.find("material.plastic_limit"), std::string::npos) << m;
-  }
+  checks::expect_error([&] { run_shear_test(*packing_, r); }, ErrorCode::numerical_blowup,
+                        {"overlap", "loading.pressure = 1000000 Pa", "material.plastic_limit"});
 }
 
 TEST_F(Extremes, TheStudysHighestPressureStaysWellInsideTheGuard) {
@@ -293,12 +286,7 @@ TEST_F(Extremes, TimeStepJustBelowTheLimitRunsJustAboveIsRefused) {
   const ShearRunResult ok = run_shear_test(*packing_, r);
   expect_sane(ok, *packing_);
   r.fidelity.time_step = 0.71 * crit;
-  try {
-    run_shear_test(*packing_, r);
-    FAIL() << "a time step above the safety limit was accepted";
-  } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("exceeds the allowed"), std::string::npos) << e.what();
-  }
+  checks::expect_error([&] { run_shear_test(*packing_, r); }, std::nullopt, {"exceeds the allowed"});
 }
 
 TEST_F(Extremes, YoungsModulusFromATenthToAHundredGigapascal) {

@@ -21,6 +21,8 @@
 #include "rubble/h5io.hpp"
 #include "rubble/rng.hpp"
 #include "rubble/version.hpp"
+#include "expect_error.hpp"
+#include "rubble/config.hpp"
 
 using namespace rubble;
 namespace fs = std::filesystem;
@@ -242,25 +244,16 @@ std::string read_text(const std::string& path) {
 }
 
 // Runs f, expects Error with `code` whose message contains every one of `parts`.
-void expect_error(const std::function<void()>& f, ErrorCode code, const std::vector<std::string>& parts) {
-  try {
-    f();
-    ADD_FAILURE() << "no exception";
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), code) << e.what();
-    for (const auto& part : parts)
-      EXPECT_NE(std::string(e.what()).find(part), std::string::npos)
-          << "message '" << e.what() << "' does not contain '" << part << "'";
-  }
-}
+using checks::expect_error;
 
 }  // namespace
 
 // ---- Packing -------------------------------------------------------------------------------
 
 TEST_F(H5io, PackingRoundTripIsBitIdentical) {
-  const Packing written = synthetic_packing();
-  const std::string json = R"({"seed":987654321987654321,"size_class":"large"})";
+  Packing written = synthetic_packing();
+  written.params.size_class = "large";
+  const std::string json = to_canonical_json(written.params);
   write_packing(path("packing.h5"), written, json);
   EXPECT_FALSE(fs::exists(path("packing.h5.tmp")));
 
@@ -293,14 +286,22 @@ TEST_F(H5io, PackingRoundTripIsBitIdentical) {
   EXPECT_EQ(read.reached_target, written.reached_target);
   EXPECT_EQ(read.steps, written.steps);
   EXPECT_EQ(read.particle_steps, written.particle_steps);
-  // params are the caller's to parse from the JSON: left at their defaults.
-  EXPECT_EQ(read.params.seed, PackingParams{}.seed);
-  EXPECT_EQ(read.params.target_porosity, PackingParams{}.target_porosity);
+  // The parameters come back decoded, every one of them bit for bit.
+  EXPECT_EQ(packing_difference(read.params, written.params), "");
+  EXPECT_EQ(read.params.seed, 987654321987654321ULL);
+  EXPECT_EQ(read.params.size_class, "large");
+  EXPECT_TRUE(same_bits(read.params.target_porosity, written.params.target_porosity));
+}
+
+TEST_F(H5io, PackingWhoseParametersDoNotDecodeIsRefused) {
+  write_packing(path("bad.h5"), synthetic_packing(), R"({"seed":1})");
+  expect_error([&] { read_packing(path("bad.h5")); }, ErrorCode::io,
+               {"bad.h5", "its /meta parameters are not valid packing parameters", "missing"});
 }
 
 TEST_F(H5io, PackingWithoutParticlesAndWithoutJsonPointer) {
   Packing empty;
-  write_packing(path("empty.h5"), empty, "{}");
+  write_packing(path("empty.h5"), empty, to_canonical_json(empty.params));
   const Packing read = read_packing(path("empty.h5"), nullptr);
   EXPECT_TRUE(read.particles.empty());
   EXPECT_FALSE(read.reached_target);
@@ -308,12 +309,15 @@ TEST_F(H5io, PackingWithoutParticlesAndWithoutJsonPointer) {
 
 TEST_F(H5io, RewritingReplacesTheFile) {
   Packing p = synthetic_packing();
-  write_packing(path("p.h5"), p, "{}");
+  write_packing(path("p.h5"), p, to_canonical_json(p.params));
   p.particles.resize(2);
-  write_packing(path("p.h5"), p, R"({"second":true})");
+  p.params.seed = 2;
+  write_packing(path("p.h5"), p, to_canonical_json(p.params));
   std::string json;
-  EXPECT_EQ(read_packing(path("p.h5"), &json).particles.size(), 2u);
-  EXPECT_EQ(json, R"({"second":true})");
+  const Packing read = read_packing(path("p.h5"), &json);
+  EXPECT_EQ(read.particles.size(), 2u);
+  EXPECT_EQ(read.params.seed, 2u);
+  EXPECT_EQ(json, to_canonical_json(p.params));
   EXPECT_EQ(listing(), "p.h5 ");
 }
 

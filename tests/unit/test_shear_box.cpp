@@ -16,6 +16,7 @@
 #include "rubble/h5io.hpp"
 #include "rubble/rng.hpp"
 #include "rubble/shear_box.hpp"
+#include "expect_error.hpp"
 
 namespace {
 
@@ -227,15 +228,8 @@ TEST_F(ShearBox, AStoredPackingStaysAtRestWhenReleasedAtTheRunsFriction) {
 
 TEST(Packing, ATargetPorosityTheRestingBedCannotHoldIsAClearError) {
   PackingParams p = large_packing(3, 0.40);
-  try {
-    make_packing(p);
-    FAIL() << "a target porosity of 0.40 at mu_c = 0.3 must be refused";
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), ErrorCode::invalid_input);
-    const std::string m = e.what();
-    EXPECT_NE(m.find("packing.porosity = 0.4 could not be reached"), std::string::npos) << m;
-    EXPECT_NE(m.find("packing.porosity_tolerance"), std::string::npos) << m;
-  }
+  checks::expect_error([&] { make_packing(p); }, ErrorCode::invalid_input,
+                        {"packing.porosity = 0.4 could not be reached", "packing.porosity_tolerance"});
 }
 
 TEST_F(ShearBox, SameSeedGivesTheSamePackingOnAnyThreadCountOtherSeedsDiffer) {
@@ -558,12 +552,8 @@ TEST_F(ShearBox, TheEngineDoesNoWorkForWhatASceneLacks) {
 TEST_F(ShearBox, CancellationStopsTheRun) {
   ShearRunParams r = run_params();
   int calls = 0;
-  try {
-    run_shear_test(packing(), r, [&](const Progress& p) { return ++calls < 3 || p.phase != "shearing"; });
-    FAIL() << "not cancelled";
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), ErrorCode::cancelled);
-  }
+  checks::caught([&] { run_shear_test(packing(), r, [&](const Progress& p) { return ++calls < 3 || p.phase != "shearing"; }); },
+                  ErrorCode::cancelled);
 }
 
 TEST(ShearBoxLength, TheBoxLengthStudyUsesTheSameScene) {
@@ -592,15 +582,7 @@ TEST(ShearBoxLength, TheBoxLengthStudyUsesTheSameScene) {
 // ---- validation ----------------------------------------------------------------------------
 
 void expect_invalid(const ShearRunParams& r, const Packing& k, const std::string& field, const std::string& unit) {
-  try {
-    run_shear_test(k, r);
-    ADD_FAILURE() << "accepted bad " << field;
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), ErrorCode::invalid_input);
-    const std::string m = e.what();
-    EXPECT_NE(m.find(field), std::string::npos) << m;
-    EXPECT_NE(m.find(unit), std::string::npos) << m;
-  }
+  checks::expect_error([&] { run_shear_test(k, r); }, ErrorCode::invalid_input, {field, unit});
 }
 
 TEST_F(ShearBox, BadParametersAreRefusedNamingFieldAndUnit) {
@@ -622,23 +604,13 @@ TEST_F(ShearBox, BadParametersAreRefusedNamingFieldAndUnit) {
   EXPECT_THROW(make_packing(p), Error);
   p = large_packing(1);
   p.box_length = 0.1;  // shorter than two block diagonals
-  try {
-    make_packing(p);
-    ADD_FAILURE() << "accepted a box shorter than its blocks";
-  } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("box.length = 0.1 m"), std::string::npos) << e.what();
-  }
+  checks::expect_error([&] { make_packing(p); }, ErrorCode::invalid_input, {"box.length = 0.1 m"});
 }
 
 TEST_F(ShearBox, APackingMadeWithOtherParametersIsRefused) {
   ShearRunParams r = run_params();
   r.packing.seed = 7;
-  try {
-    run_shear_test(packing(), r);
-    FAIL() << "accepted another seed's packing";
-  } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("packing.seed: 1 vs 7"), std::string::npos) << e.what();
-  }
+  checks::expect_error([&] { run_shear_test(packing(), r); }, std::nullopt, {"packing.seed: 1 vs 7"});
 }
 
 }  // namespace

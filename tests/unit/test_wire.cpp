@@ -8,21 +8,13 @@
 #include "rubble/config.hpp"
 #include "rubble/error.hpp"
 #include "rubble/wire.hpp"
+#include "expect_error.hpp"
 
 namespace {
 
 using namespace rubble;
 
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), ErrorCode::invalid_input);
-    return e.what();
-  }
-  ADD_FAILURE() << "no error";
-  return {};
-}
+using checks::error_of;
 
 TEST(Wire, EmptyMessageIsTheRunFileDefaultsWithTheSeed) {
   const v1::ShearParameters p;

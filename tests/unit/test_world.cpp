@@ -12,6 +12,7 @@
 #include "rubble/bed.hpp"
 #include "rubble/error.hpp"
 #include "rubble/world.hpp"
+#include "expect_error.hpp"
 
 using namespace rubble;
 using rubble::testing::box;
@@ -66,15 +67,8 @@ TEST(World, RefusesATimeStepAboveTheSafetyFraction) {
   p.time_step = 1.01 * p.time_step_safety * crit;
   PrismWorld w(p);
   w.add_particle(box(0, 0, 0.03, 0.02), 0.04);
-  try {
-    w.step();
-    FAIL() << "a time step above the limit was accepted";
-  } catch (const Error& e) {
-    EXPECT_EQ(e.code(), ErrorCode::invalid_input);
-    const std::string msg = e.what();
-    EXPECT_NE(msg.find(fmt::format("{:.6g}", p.time_step)), std::string::npos) << msg;
-    EXPECT_NE(msg.find(fmt::format("{:.6g}", crit)), std::string::npos) << msg;
-  }
+  checks::expect_error([&] { w.step(); }, ErrorCode::invalid_input,
+                        {fmt::format("{:.6g}", p.time_step), fmt::format("{:.6g}", crit)});
   // Just below the limit it runs.
   p.time_step = 0.99 * p.time_step_safety * crit;
   PrismWorld ok(p);
@@ -85,15 +79,7 @@ TEST(World, RefusesATimeStepAboveTheSafetyFraction) {
 TEST(World, ParametersAreValidatedWithFieldValueAndUnit) {
   EngineParams p;
   p.youngs_modulus = -1.0;
-  try {
-    PrismWorld w(p);
-    FAIL();
-  } catch (const Error& e) {
-    const std::string msg = e.what();
-    EXPECT_NE(msg.find("youngs_modulus"), std::string::npos) << msg;
-    EXPECT_NE(msg.find("-1"), std::string::npos) << msg;
-    EXPECT_NE(msg.find("Pa"), std::string::npos) << msg;
-  }
+  checks::expect_error([&] { PrismWorld w(p); }, ErrorCode::invalid_input, {"youngs_modulus", "-1", "Pa"});
   p = EngineParams{};
   p.damping_ratio = NAN;
   EXPECT_THROW(PrismWorld{p}, Error);

@@ -68,9 +68,7 @@ JobOutput run_shear_job(const std::string& parameters_json, const std::string& p
   ShearRunParams params = shear_run_params_from_json(parameters_json);
   params.engine.threads = threads;
   params.packing.engine.threads = threads;
-  std::string packing_json;
-  Packing packing = read_packing(packing_path, &packing_json);
-  packing.params = packing_params_from_json(packing_json);
+  Packing packing = read_packing(packing_path);
   // Thread counts are not part of a packing's identity; match them so that the engine's check
   // (the packing was made with the run's packing parameters) compares what matters.
   packing.params.engine.threads = threads;

@@ -2,7 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
-#include "printable.hpp"
+#include "rubble/net/printable.hpp"
 
 namespace {
 std::string short_id(const std::string& id) { return id.substr(0, 12); }

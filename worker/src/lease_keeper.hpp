@@ -17,8 +17,8 @@
 #include <string>
 #include <thread>
 
-#include "connection.hpp"
-#include "rubble/shear_box.hpp"
+#include "rubble/net/connection.hpp"
+#include "rubble/scene_data.hpp"
 #include "rubble/v1/rubble.grpc.pb.h"
 
 namespace rubble::worker {

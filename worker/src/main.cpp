@@ -20,7 +20,7 @@
 #include <spdlog/spdlog.h>
 
 #include "rubble/error.hpp"
-#include "printable.hpp"
+#include "rubble/net/printable.hpp"
 #include "rubble/h5io.hpp"
 #include "worker.hpp"
 
@@ -88,7 +88,7 @@ int main(int argc, char** argv) {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     const int status = app.exit(e);
-    return status == 0 ? 0 : rubble::worker::exit_invalid_input;
+    return status == 0 ? 0 : rubble::exit_invalid_input;
   }
 
   setup_logging();
@@ -126,10 +126,10 @@ int main(int argc, char** argv) {
     return worker.run();
   } catch (const rubble::Error& e) {
     spdlog::error("{}: {}", rubble::to_string(e.code()), e.what());
-    return e.code() == rubble::ErrorCode::invalid_input ? rubble::worker::exit_invalid_input
-                                                        : rubble::worker::exit_other;
+    return e.code() == rubble::ErrorCode::invalid_input ? rubble::exit_invalid_input
+                                                        : rubble::exit_other;
   } catch (const std::exception& e) {
     spdlog::error("{}", e.what());
-    return rubble::worker::exit_other;
+    return rubble::exit_other;
   }
 }

@@ -10,7 +10,7 @@
 #include <spdlog/spdlog.h>
 
 #include "lease_keeper.hpp"
-#include "printable.hpp"
+#include "rubble/net/printable.hpp"
 #include "rubble/error.hpp"
 #include "rubble/sha256.hpp"
 

@@ -7,7 +7,7 @@
 #include <memory>
 #include <string>
 
-#include "connection.hpp"
+#include "rubble/net/connection.hpp"
 #include "engine_job.hpp"
 #include "rubble/v1/rubble.grpc.pb.h"
 
@@ -26,7 +26,6 @@ struct Options {
 };
 
 using net::ExitStatus;
-using enum net::ExitStatus;
 
 class Worker {
  public:

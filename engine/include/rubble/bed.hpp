@@ -3,6 +3,7 @@
 // fixed walls, and beds of rectangular blocks (random placement without overlap, or a jittered
 // brick lattice that settles in a few thousand steps).
 #include <cstdint>
+#include <functional>
 
 #include "rubble/rng.hpp"
 #include "rubble/world.hpp"
@@ -18,12 +19,6 @@ struct BoxWalls {
 // Floor (top face at y = 0) and two end walls (inner faces at x = 0 and x = length), each a
 // slab of `wall_thickness`, walls rising to `height`. Metres.
 BoxWalls add_open_box(PrismWorld& world, double length, double height, double wall_thickness = 0.05);
-
-struct BlockSpec {
-  double width = 0.030;      // w, m
-  double height = 0.020;     // h, m
-  double thickness = 0.040;  // t, m
-};
 
 // Places up to `count` blocks at uniformly random positions and orientations inside
 // [x0, x1] x [y0, y1] without overlapping each other (rejection sampling, bounded attempts).
@@ -43,9 +38,22 @@ struct SettleResult {
   bool settled = false;         // kinetic energy per particle fell below the threshold
 };
 
-// Steps until the kinetic energy per particle is below `ke_per_particle` (J), checking every
-// `check_every` steps, for at most `max_steps`.
-SettleResult settle(PrismWorld& world, std::uint64_t max_steps, double ke_per_particle,
-                    std::uint64_t check_every = 500);
+// The one "step until at rest" loop of the engine (benchmarks, tests and the shear box's
+// settling phases): steps in chunks of `check_every` until the kinetic energy per particle is
+// below `ke_per_particle` (J) after at least `min_steps`, for at most `max_steps`; calls
+// `after_chunk` (when set) after each chunk, before the check (progress, cancellation).
+struct SettleOptions {
+  std::uint64_t max_steps = 0;
+  double ke_per_particle = 0.0;  // J
+  std::uint64_t check_every = 500;
+  std::uint64_t min_steps = 0;
+  std::function<void()> after_chunk;
+};
+SettleResult settle(PrismWorld& world, const SettleOptions& options);
+inline SettleResult settle(PrismWorld& world, std::uint64_t max_steps, double ke_per_particle,
+                           std::uint64_t check_every = 500) {
+  return settle(world, SettleOptions{.max_steps = max_steps, .ke_per_particle = ke_per_particle,
+                                     .check_every = check_every, .min_steps = 0, .after_chunk = {}});
+}
 
 }  // namespace rubble

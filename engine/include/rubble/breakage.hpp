@@ -62,6 +62,7 @@
 // the two crossing points to doubles (~ ulp(coordinates) x edge length). Either part invalid, above kMaxPolygonVertices, or not
 // above min_area: no split (nullopt), never a degenerate fragment.
 #include <cmath>
+#include <cstdint>
 #include <functional>
 #include <limits>
 #include <optional>
@@ -71,6 +72,7 @@
 
 #include <Eigen/Geometry>
 
+#include "rubble/params.hpp"
 #include "rubble/polygon.hpp"
 
 namespace rubble {
@@ -87,40 +89,7 @@ inline Eigen::Vector3d project_onto_base_plane(const Eigen::Vector3d& f, const E
 }
 inline const Eigen::Vector3d kPrismBasePlane{0.0, 0.0, 1.0};  // e_b of prism mode: z
 
-struct BreakageParams {
-  // Mohr-Coulomb strength of the particle material (docs/model.md, "Mohr-Coulomb criterion",
-  // "Parameters of the study").
-  double internal_cohesion = 250.0e3;        // c, Pa; +infinity disables breakage entirely
-  double internal_friction = 0.75;           // mu, 1
-  // Candidate planes (docs/model.md, "Candidate planes"). Fractions of w, the particle's longest edge.
-  double mesh_spacing = 1.0 / 20.0;          // boundary mesh spacing / w, 1. Default from the
-                                             // convergence study in test_breakage.cpp
-                                             // (MeshConvergence): P* within 1 % of w/320.
-  double min_line_fraction = 0.05;           // lines shorter than this * w are skipped, 1
-  double boundary_band_fraction = 1.0e-3;    // a load point within this * w of an edge's line
-                                             // is on that edge (contact points are overlap
-                                             // centroids, just inside the boundary), 1
-  // A fragment below this fraction of the parent's area is a sliver: the plane that would
-  // produce it is not admissible. 2 % of a 60 x 40 mm block is 48 mm^2 (e.g. 60 x 0.8 mm):
-  // far below the eighth of a block that the generation limit allows, far above round-off.
-  double min_fragment_area_fraction = 0.02;  // 1
-  // A fragment narrower than this fraction of its ORIGINAL block's w (its smallest width
-  // across, the least extent over its edges' normals) is a sliver too. The contact law keeps
-  // overlaps of up to 1-2 mm under the study's loads (σ_p caps the force, the plastic volume
-  // grows): a piece not much wider than that is engulfed by its neighbour and the run blows up
-  // (measured: a 1.4 mm^2 third-generation chip cut off 2 % at a time). Relative to the original
-  // block, not the parent, so that a cascade of corner chips cannot shrink the threshold with
-  // the pieces. 10 %: 6 mm for a large block, 3 mm for a small one; the generation limit's
-  // halvings (15 x 10 mm pieces of a small block) are far above it.
-  double min_fragment_width_fraction = 0.1; // 1
-  int generation_limit = 3;                  // a particle breaks while generation < limit
-  int check_interval = 1;                    // steps between checks
-
-  bool enabled() const noexcept { return std::isfinite(internal_cohesion); }
-};
-
-// Throws Error(invalid_input) naming the first bad field, its value, unit and allowed range.
-void validate(const BreakageParams& p);
+// BreakageParams (the strength and the search's knobs): rubble/params.hpp.
 
 // A contact force acting ON the particle (N), its point of application (m, world frame, already
 // projected on the base plane) and the id of the contact it comes from (carried through).
@@ -206,5 +175,25 @@ double polygon_width(const ConvexPolygon& p);
 std::optional<std::pair<ConvexPolygon, ConvexPolygon>> split_polygon(const ConvexPolygon& p,
                                                                      const Vec2& a, const Vec2& b,
                                                                      double min_area);
+
+// One particle failure (docs/model.md, "Breakage events"): the parent, its two fragments, the plane
+// and the stresses on it, and the contact that defined it.
+template <class Mode>
+struct BreakageEvent {
+  using Vec = typename Mode::Vec;
+  double time = 0.0;                  // s
+  double shear_displacement = 0.0;    // m, as set by the scene (set_shear_displacement)
+  std::uint64_t parent_id = 0;
+  int parent_generation = 0;
+  std::uint64_t fragment_ids[2] = {0, 0};  // [0] keeps the parent's index, [1] is appended
+  Vec plane_point = Mode::zero();     // O_i, m
+  Vec plane_end = Mode::zero();       // K_j, m
+  Vec plane_normal = Mode::zero();    // unit normal of the trace, into fragment [0]
+  double shear_stress = 0.0;          // tau, Pa
+  double normal_stress = 0.0;         // sigma, Pa, compression positive
+  double failure = 0.0;               // F = |tau| - (c + mu sigma), Pa
+  std::int64_t contact_particle = -1; // id of the particle at the other side of the contact at O_i
+  int contact_boundary = -1;          // or the boundary index, when the contact is with a boundary
+};
 
 }  // namespace rubble

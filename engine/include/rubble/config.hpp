@@ -27,7 +27,7 @@
 #include <string_view>
 #include <vector>
 
-#include "rubble/shear_box.hpp"
+#include "rubble/scene_params.hpp"
 
 namespace rubble {
 
@@ -42,6 +42,9 @@ ShearRunParams load_run_file(const std::string& path, std::string_view preset_ov
 // Presets (docs/model.md, "Fidelity presets"): names in file order, and one by name
 // (Error(invalid_input) listing the known names when unknown).
 std::vector<std::string> preset_names();
+// Every key a run file may set, as "table.key", in the order the reader asks for them: the list
+// the reader itself declares (docs/parameters.md documents each one; test_config checks).
+std::vector<std::string> run_file_keys();
 Fidelity preset(std::string_view name);
 // The preset file's text, as compiled in.
 std::string_view presets_toml();

@@ -65,6 +65,18 @@ inline double contact_stiffness(double youngs_modulus, double contact_area, doub
   return youngs_modulus * contact_area / length_scale;
 }
 
+// docs/model.md, "Critical time step": the central-difference step limit of a body of `mass`
+// pressed on two opposite faces of area `face_area` (a bed under a lid, a column of blocks: it
+// oscillates at ω² = 2k/m, not k/m), k = E face / sqrt(area / π) for a prism of cross-section
+// `area`, shortened by the damping factor sqrt(1 + ζ²) − ζ. A pure function of the material and
+// the block, so that the server can bound a run's cost without the engine.
+inline double critical_time_step(double youngs_modulus, double damping_ratio, double area, double face_area,
+                                 double mass) noexcept {
+  const double damping_factor = std::sqrt(1.0 + damping_ratio * damping_ratio) - damping_ratio;
+  const double k = contact_stiffness(youngs_modulus, face_area, std::sqrt(area / M_PI));
+  return 2.0 * std::sqrt(mass / (2.0 * k)) * damping_factor;
+}
+
 template <int D>
 inline ContactForce<D> contact_force(const ContactMaterial& mat, const ContactInput<D>& in,
                                      ContactHistory<D>& history, double dt) noexcept {

@@ -48,4 +48,12 @@ class Error : public std::runtime_error {
   std::string message_;
 };
 
+// Validation helpers that every parameter check uses (the subject of the Error they throw is the
+// field, the value and the unit).
+// Throws Error(invalid_input): "<field> = <value> <unit> is outside [lo, hi]" (NaN included).
+void require_range(const std::string& field, double value, const std::string& unit, double lo,
+                   double hi);
+// Strictly positive and finite.
+void require_positive(const std::string& field, double value, const std::string& unit);
+
 }  // namespace rubble

@@ -22,16 +22,20 @@
 //
 // Writes go to a temporary name in the same directory and are renamed into place, so a failed
 // run leaves no partial file. Errors throw Error(io) naming the file and the object.
+#include <cstdint>
+#include <optional>
 #include <string>
 
-#include "rubble/shear_box.hpp"
+#include "rubble/scene_data.hpp"
 
 namespace rubble {
 
 void write_packing(const std::string& path, const Packing& packing, const std::string& parameters_json);
-// Reads the particles and measured values; `parameters_json` receives /meta's parameters
-// attribute (convert with packing_params_from_json). Bit-exact doubles.
-Packing read_packing(const std::string& path, std::string* parameters_json);
+// Reads the particles, the measured values and the parameters the packing was made with
+// (packing.params, decoded from /meta's parameters attribute; a file whose parameters do not
+// decode is refused as an io error). `parameters_json`, when given, receives that attribute as
+// stored (the server compares it with the run's). Bit-exact doubles.
+Packing read_packing(const std::string& path, std::string* parameters_json = nullptr);
 
 struct RunMeta {
   std::string parameters_json;      // canonical JSON of ShearRunParams
@@ -64,5 +68,14 @@ struct StoredRunSummary {
   std::size_t snapshots = 0;
 };
 StoredRunSummary read_run_summary(const std::string& path);
+
+// The δ-sampled series of a run file (every dataset of /series, checked for one length) and the
+// events before shearing from /summary. The format and version are checked as by every reader
+// here: a run file of another layout version is refused (Error(io) naming the file).
+struct RunSeries {
+  ShearSeries series;
+  std::uint64_t breakage_events_before_shearing = 0;
+};
+RunSeries read_run_series(const std::string& path);
 
 }  // namespace rubble

@@ -2,13 +2,23 @@
 // Prism (2.5D) mode: a convex polygon in the x-y plane extruded over a thickness t along z;
 // three degrees of freedom (x, y, rotation about z).
 //
-// A geometric mode is a traits struct that World<Mode> is written against. It says what a
-// position, an orientation and a shape are, how a shape is placed in the world, how two placed
-// shapes overlap (as the mode-independent ContactGeometry the contact law reads), and how
-// orientations advance. A polyhedron (3D) mode supplies the same members with Vec3,
-// quaternions, convex polyhedra and Euler's equations; the step and the force law do not change.
+// A geometric mode is a traits struct that World<Mode> is written against (world.cpp,
+// world_breakage.cpp and the broad phase, grid.hpp, use nothing else that knows the dimension).
+// It says what a position, an orientation and a shape are; a shape's mass properties, size and
+// critical time step; how a shape is placed in the world and how two placed shapes overlap (as
+// the mode-independent ContactGeometry the contact law reads); how orientations advance and what
+// rotation stores as energy; and, for breakage, the failure search, the split along a failure
+// trace and which side of the trace a point is on. A polyhedron (3D) mode supplies the same
+// members with Vec3, quaternions, convex polyhedra and Euler's equations; the step and the
+// force law do not change.
 #include <cmath>
+#include <optional>
+#include <span>
+#include <string>
+#include <utility>
 
+#include "rubble/breakage.hpp"
+#include "rubble/contact_law.hpp"
 #include "rubble/overlap.hpp"
 #include "rubble/polygon.hpp"
 
@@ -36,6 +46,43 @@ struct PrismMode {
   using Box = Aabb2;
 
   static Vec zero() noexcept { return Vec::Zero(); }
+
+  // ---- shapes and their mass properties (a prism of `thickness` along z, uniform density) ----
+  static void validate(const Shape& s, const std::string& what) { rubble::validate(s, what); }
+  static Vec centroid(const Shape& s) noexcept { return rubble::centroid(s); }
+  static Shape translated(const Shape& s, const Vec& by) { return rubble::translated(s, by); }
+  // The size a mass is proportional to: the cross-section's area, m^2 (a volume in 3D).
+  static double measure(const Shape& s) noexcept { return area(s); }
+  static double mass(const Shape& s, double thickness, double density) noexcept {
+    return density * thickness * area(s);
+  }
+  // Of a body-frame shape (centroid at the origin) carrying `mass`: the polar moment of the
+  // uniform prism scaled to that mass; the contact law's length scale sqrt(A / π); the
+  // circumradius; the longest edge (w of a block, the unit of the breakage search's fractions).
+  static Inertia inertia(const Shape& body, double mass) noexcept { return mass * polar_moment(body) / area(body); }
+  static double length_scale(const Shape& body) noexcept { return std::sqrt(area(body) / M_PI); }
+  static double radius(const Shape& body) noexcept { return circumradius(body, Vec::Zero()); }
+  static double longest_edge(const Shape& body) noexcept { return rubble::longest_edge(body); }
+  // docs/model.md, "Critical time step": pressed on its longest face.
+  static double critical_time_step(const EngineParams& e, const Shape& s, double thickness, double mass) noexcept {
+    return rubble::critical_time_step(e.youngs_modulus, e.damping_ratio, area(s), rubble::longest_edge(s) * thickness,
+                                      mass);
+  }
+  static double rotational_energy(Inertia inertia, AngularVelocity w) noexcept { return 0.5 * inertia * w * w; }
+
+  // ---- breakage (docs/model.md, "Breakage"): the base plane is the box plane ------------------
+  static FailureSearch find_failure(const Shape& world, double thickness, std::span<const Load> loads,
+                                    const BreakageParams& params, const FragmentPredicate& admissible,
+                                    double original_width) {
+    return find_failure_plane(world, thickness, loads, params, admissible, original_width);
+  }
+  // The two parts of `s` on either side of the trace a -> b, each above `min_measure`.
+  static std::optional<std::pair<Shape, Shape>> split(const Shape& s, const Vec& a, const Vec& b,
+                                                      double min_measure) {
+    return split_polygon(s, a, b, min_measure);
+  }
+  // Which side of the trace a -> b the point p is on (the sign; 0 on the trace).
+  static double side(const Vec& a, const Vec& b, const Vec& p) noexcept { return cross(b - a, p - a); }
   static Torque moment(const Vec& r, const Vec& f) noexcept { return cross(r, f); }
   // Velocity of the material point at offset r from the centroid.
   static Vec point_velocity(const Vec& v, AngularVelocity w, const Vec& r) noexcept {

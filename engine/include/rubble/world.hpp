@@ -31,6 +31,8 @@
 
 #include "rubble/breakage.hpp"
 #include "rubble/contact_law.hpp"
+#include "rubble/counters.hpp"
+#include "rubble/grid.hpp"
 #include "rubble/params.hpp"
 #include "rubble/prism.hpp"
 
@@ -92,72 +94,9 @@ struct ContactPair {
   std::uint64_t key() const noexcept { return (std::uint64_t{i} << 32) | j; }
 };
 
-// One particle failure (docs/model.md, "Breakage events"): the parent, its two fragments, the plane
-// and the stresses on it, and the contact that defined it.
-template <class Mode>
-struct BreakageEvent {
-  using Vec = typename Mode::Vec;
-  double time = 0.0;                  // s
-  double shear_displacement = 0.0;    // m, as set by the scene (set_shear_displacement)
-  std::uint64_t parent_id = 0;
-  int parent_generation = 0;
-  std::uint64_t fragment_ids[2] = {0, 0};  // [0] keeps the parent's index, [1] is appended
-  Vec plane_point = Mode::zero();     // O_i, m
-  Vec plane_end = Mode::zero();       // K_j, m
-  Vec plane_normal = Mode::zero();    // unit normal of the trace, into fragment [0]
-  double shear_stress = 0.0;          // tau, Pa
-  double normal_stress = 0.0;         // sigma, Pa, compression positive
-  double failure = 0.0;               // F = |tau| - (c + mu sigma), Pa
-  std::int64_t contact_particle = -1; // id of the particle at the other side of the contact at O_i
-  int contact_boundary = -1;          // or the boundary index, when the contact is with a boundary
-};
+// FragmentTimeStep, what a fragment too small for Δt gets: rubble/params.hpp.
 
-// What a fragment whose own critical step is below the current Δt gets
-// (docs/model.md, "Fragment time steps": the time step is a numerical matter and never decides
-// whether a particle breaks).
-//   adaptive      Δt becomes time_step_safety x the fragment's critical step (exact; every later
-//                 step is that small)
-//   mass_scaling  the fragment's inertia (mass and moment of inertia) is raised by the factor
-//                 that makes its critical step Δt / time_step_safety; its weight stays that of
-//                 its true mass, and it keeps its velocity, so the momentum of the split grows by
-//                 (added mass) x (fragment velocity): the quasi-static approximation, the added
-//                 mass recorded
-//   refuse        the plane is not admissible (the rule before «7»); the search moves on to the
-//                 next admissible plane and the refusals are counted: an explicit choice only
-enum class FragmentTimeStep : std::uint8_t { adaptive, mass_scaling, refuse };
-const char* fragment_time_step_name(FragmentTimeStep f) noexcept;
-// Throws Error(invalid_input) naming `field`, the value and the allowed names.
-FragmentTimeStep parse_fragment_time_step(const std::string& name, const std::string& field);
-
-struct BreakageCounters {
-  std::uint64_t passes = 0;             // steps on which the check ran
-  std::uint64_t particle_checks = 0;    // particles searched for a failure plane
-  std::uint64_t candidates = 0;         // candidate planes whose stresses were computed
-  std::uint64_t skipped_few_contacts = 0;   // particles with fewer than two contacts
-  std::uint64_t skipped_generation = 0;     // particles at the generation limit
-  std::uint64_t splits = 0;
-  std::uint64_t sliver_planes = 0;      // failing lines that would cut a sliver (not admissible)
-  std::uint64_t refused_planes = 0;     // admissible failing planes refused (degenerate exact
-                                        // split, or the `refuse` time-step rule)
-  std::uint64_t refused_time_step = 0;  // of those, for the time-step limit of a fragment
-  std::uint64_t refused_failures = 0;   // particles that failed but whose every admissible
-                                        // plane was refused: fragments not made
-  // Fragment time step (FragmentTimeStep).
-  std::uint64_t time_step_reductions = 0;   // adaptive: times Δt was lowered for a fragment
-  std::uint64_t mass_scaled_fragments = 0;  // mass_scaling: fragments whose inertia was raised
-  double added_mass = 0.0;                  // mass_scaling: inertia added, summed, kg
-  double smallest_time_step = 0.0;          // smallest Δt used so far, s (0 before the first step)
-};
-
-// Work counters: what the engine did, so that tests can check it did no unneeded work.
-struct EngineCounters {
-  std::uint64_t steps = 0;
-  std::uint64_t particle_steps = 0;
-  std::uint64_t neighbour_rebuilds = 0;
-  std::uint64_t pair_tests = 0;       // narrow-phase calls
-  std::uint64_t contact_evaluations = 0;  // pairs that overlapped
-  std::uint64_t lid_updates = 0;      // lid integrations (lids x steps): 0 without a lid
-};
+// BreakageCounters, EngineCounters: rubble/counters.hpp.
 
 template <class Mode>
 class World {
@@ -325,7 +264,7 @@ class World {
 
   std::vector<ContactPair<Mode>> pairs_;
   std::vector<ContactPair<Mode>> pairs_scratch_;
-  std::vector<std::uint32_t> grid_cell_start_, grid_order_, grid_cell_of_;
+  UniformGrid<Mode::dim> grid_;  // the broad phase (rubble/grid.hpp)
   double skin_ = 0.0;
 
   double max_depth_ = 0.0;

@@ -10,6 +10,7 @@
 
 #include <grpcpp/grpcpp.h>
 
+#include "rubble/exit_status.hpp"
 #include "rubble/v1/rubble.grpc.pb.h"
 
 namespace rubble::net {
@@ -34,15 +35,8 @@ std::unique_ptr<grpc::ClientContext> make_context(const Endpoint& endpoint,
 // "invalid argument", "unavailable", ...: how the status is named in messages.
 std::string status_name(grpc::StatusCode code);
 
-// Exit statuses of `rubble` and `rubble-worker` that scripts can rely on (docs/client.md).
-enum ExitStatus : int {
-  exit_ok = 0,
-  exit_other = 1,
-  exit_invalid_input = 2,    // a bad file or flag, or the server said INVALID_ARGUMENT
-  exit_not_found = 3,
-  exit_unauthenticated = 4,  // UNAUTHENTICATED or PERMISSION_DENIED
-  exit_unavailable = 5,      // the server cannot be reached
-};
+// Exit statuses: one set for every program (rubble/exit_status.hpp).
+using rubble::ExitStatus;
 // The exit status a call that ended with `code` leads to.
 ExitStatus exit_status_of(grpc::StatusCode code);
 

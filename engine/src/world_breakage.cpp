@@ -1,0 +1,265 @@
+// The World's breakage pass (docs/model.md, "Breakage"): the failure search over the particles
+// after the contact forces of a step are known, the splits in particle order, and the time-step
+// rule for the fragments. Written against the mode traits (prism.hpp) like world.cpp; the
+// explicit instantiations at the end list the modes.
+#include <algorithm>
+#include <atomic>
+#include <mutex>
+#include <vector>
+
+#include "parallel.hpp"
+#include "rubble/world.hpp"
+
+namespace rubble {
+
+using detail::parallel_for;
+
+// ---------------------------------------------------------------------------------------------
+// Breakage (docs/model.md, "Breakage")
+//
+// Runs after the contact forces of the step are known. Each particle below the generation limit
+// with at least two active contacts is searched for its failure plane (in parallel: every
+// particle writes only its own result); the failures are then applied in particle order, which
+// keeps the result independent of the thread count. A split replaces the parent by one fragment
+// at its index and appends the other, hands each contact to the fragment that holds its point,
+// and re-sums the forces so that the second half-kick of the step sees the fragments.
+//
+// Time step: a candidate plane whose fragments would have a critical time step below
+// time_step / time_step_safety is refused (counted in refused_time_step); the search moves on to
+// the next failing plane, and a particle with no admissible plane does not break
+// (refused_failures). A fragment therefore never makes the run unstable.
+
+template <class Mode>
+void World<Mode>::breakage_pass() {
+  ++breakage_counters_.passes;
+  const std::size_t n = position_.size();
+  // Incidence lists of active contacts, in pair order.
+  incidence_start_.assign(n + 1, 0);
+  for (const ContactPair<Mode>& p : pairs_) {
+    if (!p.active) continue;
+    ++incidence_start_[p.i + 1];
+    if (!p.with_boundary()) ++incidence_start_[p.j + 1];
+  }
+  for (std::size_t i = 0; i < n; ++i) incidence_start_[i + 1] += incidence_start_[i];
+  incidence_.resize(incidence_start_[n]);
+  incidence_fill_.assign(incidence_start_.begin(), incidence_start_.end() - 1);
+  for (std::uint32_t k = 0; k < pairs_.size(); ++k) {
+    const ContactPair<Mode>& p = pairs_[k];
+    if (!p.active) continue;
+    incidence_[incidence_fill_[p.i]++] = k;
+    if (!p.with_boundary()) incidence_[incidence_fill_[p.j]++] = k;
+  }
+
+  const double min_dt = params_.time_step / params_.time_step_safety;
+  const bool refuse_small = fragment_time_step_ == FragmentTimeStep::refuse;
+  struct Failure {
+    std::uint32_t particle;
+    FailureSearch search;
+    std::int64_t contact_particle;
+    int contact_boundary;
+  };
+  std::vector<Failure> failures;
+  std::mutex failures_mutex;
+  std::atomic<std::uint64_t> checks{0}, candidates{0}, few{0}, gen{0}, refused{0}, refused_dt{0}, slivers{0};
+  constexpr auto relaxed = std::memory_order_relaxed;
+  // The search is the expensive part of breakage: parallel from fewer particles than the rest.
+  parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
+    const auto i = static_cast<std::uint32_t>(ii);
+    const std::uint32_t begin = incidence_start_[i], end = incidence_start_[i + 1];
+    if (end - begin < 2) {
+      few.fetch_add(1, relaxed);
+      return;
+    }
+    if (generation_[i] >= breakage_.generation_limit) {
+      gen.fetch_add(1, relaxed);
+      return;
+    }
+    // The force bound first, straight from the pair records: most particles of a bed carry
+    // far too little to fail on any line, and are done with here.
+    {
+      double sum = 0.0;
+      Vec resultant = Mode::zero();
+      for (std::uint32_t k = begin; k < end; ++k) {
+        const ContactPair<Mode>& p = pairs_[incidence_[k]];
+        sum += p.force.norm();
+        resultant += p.i == i ? Vec(-p.force) : p.force;
+      }
+      if (longest_failing_line(sum, resultant.norm(), thickness_[i], breakage_) <
+          breakage_.min_line_fraction * longest_edge_[i]) {
+        checks.fetch_add(1, relaxed);
+        return;
+      }
+    }
+    thread_local std::vector<Load> loads;
+    loads.clear();
+    for (std::uint32_t k = begin; k < end; ++k) {
+      const ContactPair<Mode>& p = pairs_[incidence_[k]];
+      // The pair stores the force on j; particle i of the pair feels the opposite.
+      loads.push_back({p.point, p.i == i ? Vec(-p.force) : p.force, static_cast<int>(incidence_[k])});
+    }
+    std::uint64_t dt_refusals = 0;
+    const double t = thickness_[i];
+    auto admissible = [&](const Shape& a, const Shape& b) {
+      if (critical_time_step_of(a, t) < min_dt || critical_time_step_of(b, t) < min_dt) {
+        ++dt_refusals;
+        return false;
+      }
+      return true;
+    };
+    FailureSearch r = Mode::find_failure(world_shape_[i], t, loads, breakage_,
+                                         refuse_small ? FragmentPredicate(admissible) : FragmentPredicate{},
+                                         original_width_[i]);
+    checks.fetch_add(1, relaxed);
+    candidates.fetch_add(static_cast<std::uint64_t>(r.evaluated), relaxed);
+    refused.fetch_add(static_cast<std::uint64_t>(r.rejected), relaxed);
+    refused_dt.fetch_add(dt_refusals, relaxed);
+    slivers.fetch_add(static_cast<std::uint64_t>(r.slivers), relaxed);
+    if (r.best || r.admissible_failing > 0) {
+      Failure f{i, std::move(r), -1, -1};
+      if (f.search.best) {
+        const ContactPair<Mode>& cp = pairs_[static_cast<std::size_t>(f.search.best->contact)];
+        if (cp.with_boundary()) {
+          f.contact_boundary = static_cast<int>(cp.boundary());
+        } else {
+          f.contact_particle = static_cast<std::int64_t>(id_[cp.i == i ? cp.j : cp.i]);
+        }
+      }
+      std::lock_guard<std::mutex> lock(failures_mutex);
+      failures.push_back(std::move(f));
+    }
+  });
+  std::sort(failures.begin(), failures.end(),
+            [](const Failure& x, const Failure& y) { return x.particle < y.particle; });
+  breakage_counters_.particle_checks += checks.load();
+  breakage_counters_.candidates += candidates.load();
+  breakage_counters_.skipped_few_contacts += few.load();
+  breakage_counters_.skipped_generation += gen.load();
+  breakage_counters_.refused_planes += refused.load();
+  breakage_counters_.refused_time_step += refused_dt.load();
+  breakage_counters_.sliver_planes += slivers.load();
+
+  bool any = false;
+  for (const Failure& f : failures) {
+    const std::uint32_t i = f.particle;
+    if (!f.search.best || !f.search.fragments) {
+      ++breakage_counters_.refused_failures;
+      continue;
+    }
+    const CandidatePlane& c = *f.search.best;
+    const auto& [left, right] = *f.search.fragments;
+    // Fragment [0] (kept at index i) is the critical part: the one the failure was evaluated on.
+    const Shape& keep = c.side > 0 ? left : right;
+    const Shape& other = c.side > 0 ? right : left;
+    BreakageEvent<Mode> e;
+    e.time = time_;
+    e.shear_displacement = shear_displacement_;
+    e.parent_id = id_[i];
+    e.parent_generation = generation_[i];
+    e.plane_point = c.origin;
+    e.plane_end = c.end;
+    e.plane_normal = c.fragment_normal();
+    e.shear_stress = c.shear_stress;
+    e.normal_stress = c.normal_stress;
+    e.failure = c.failure;
+    e.contact_particle = f.contact_particle;
+    e.contact_boundary = f.contact_boundary;
+    if (!apply_split(i, keep, other, c.origin, c.end)) continue;
+    e.fragment_ids[0] = id_[i];
+    e.fragment_ids[1] = id_.back();
+    events_.push_back(e);
+    ++breakage_counters_.splits;
+    any = true;
+  }
+  if (any) accumulate_forces();
+}
+
+template <class Mode>
+bool World<Mode>::split_particle(std::uint32_t i, const Vec& a, const Vec& b) {
+  const double min_measure = breakage_.min_fragment_area_fraction * Mode::measure(world_shape_.at(i));
+  const auto parts = Mode::split(world_shape_[i], a, b, min_measure);
+  if (!parts) return false;
+  return apply_split(i, parts->first, parts->second, a, b);
+}
+
+template <class Mode>
+bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& append, const Vec& a,
+                              const Vec& b) {
+  const Vec xp = position_[i];
+  const Vec vp = velocity_[i];
+  const AngularVelocity wp = angular_velocity_[i];
+  const double mp = mass_[i];
+  const int generation = generation_[i] + 1;
+  const double size_keep = Mode::measure(keep), size_append = Mode::measure(append);
+  // Exact mass conservation: the second fragment takes what the first does not.
+  const double m_keep = mp * size_keep / (size_keep + size_append);
+  const double m_append = mp - m_keep;
+  const Vec c_keep = Mode::centroid(keep), c_append = Mode::centroid(append);
+  const auto j = static_cast<std::uint32_t>(position_.size());
+
+  // Append the second fragment (same thickness), then redefine the parent as the first.
+  grow_particle_arrays(thickness_[i]);
+  set_particle_shape(i, keep, Mode::point_velocity(vp, wp, c_keep - xp), wp, m_keep, generation);
+  set_particle_shape(j, append, Mode::point_velocity(vp, wp, c_append - xp), wp, m_append, generation);
+  // A mass-scaled parent's fragments keep its ratio of weight to inertia.
+  gravity_scale_[j] = gravity_scale_[i];
+  original_width_[j] = original_width_[i];
+  fit_fragment_to_time_step(i);
+  fit_fragment_to_time_step(j);
+
+  // Contacts: those whose point lies on the appended fragment's side of the cut move to it.
+  const double side_append = Mode::side(a, b, c_append);
+  for (ContactPair<Mode>& p : pairs_) {
+    const bool involves = p.i == i || (!p.with_boundary() && p.j == i);
+    if (!involves) continue;
+    if (!p.active) continue;  // candidates without contact are found again by the rebuild
+    const double s = Mode::side(a, b, p.point);
+    if (s * side_append <= 0.0) continue;  // on the kept side (or on the cut: kept)
+    if (p.with_boundary()) {
+      p.i = j;
+    } else if (p.j == i) {
+      p.j = j;  // (p.i, i) -> (p.i, j), still p.i < j
+    } else {
+      // (i, q) -> (q, j): the pair's bodies swap roles, so its vectors change sign.
+      p.i = p.j;
+      p.j = j;
+      p.normal = -p.normal;
+      p.force = -p.force;
+      p.history.tangential_force = -p.history.tangential_force;
+    }
+  }
+  std::sort(pairs_.begin(), pairs_.end(),
+            [](const ContactPair<Mode>& x, const ContactPair<Mode>& y) { return x.key() < y.key(); });
+  rebuild_requested_ = true;
+  return true;
+}
+
+template <class Mode>
+void World<Mode>::fit_fragment_to_time_step(std::uint32_t i) {
+  const double allowed = params_.time_step_safety * critical_time_step_of_particle(i);
+  const double dt = params_.time_step;
+  if (dt <= allowed) return;
+  if (fragment_time_step_ == FragmentTimeStep::adaptive) {
+    params_.time_step = allowed;
+    ++breakage_counters_.time_step_reductions;
+  } else if (fragment_time_step_ == FragmentTimeStep::mass_scaling) {
+    // dt_crit grows as sqrt(m): the factor (dt / allowed)^2 makes the fragment's step exactly
+    // dt / safety; a hair more so that rounding cannot leave it just below.
+    const double factor = (dt / allowed) * (dt / allowed) * (1.0 + 1e-12);
+    const double added = mass_[i] * (factor - 1.0);
+    breakage_counters_.added_mass += added;
+    ++breakage_counters_.mass_scaled_fragments;
+    mass_[i] += added;
+    inv_mass_[i] = 1.0 / mass_[i];
+    inertia_[i] *= factor;
+    inv_inertia_[i] = 1.0 / inertia_[i];
+    gravity_scale_[i] /= factor;
+  }
+}
+
+template void World<PrismMode>::breakage_pass();
+template bool World<PrismMode>::split_particle(std::uint32_t, const Vec2&, const Vec2&);
+template bool World<PrismMode>::apply_split(std::uint32_t, const ConvexPolygon&, const ConvexPolygon&, const Vec2&,
+                                            const Vec2&);
+template void World<PrismMode>::fit_fragment_to_time_step(std::uint32_t);
+
+}  // namespace rubble
