@@ -255,106 +255,119 @@ std::size_t strike_off(std::vector<PackedParticle>& particles, double height, do
   return removed;
 }
 
-}  // namespace
+// ---- the packing, step by step (make_packing) --------------------------------------------
 
-Packing make_packing(const PackingParams& params, const ProgressCallback& progress) {
-  validate(params);
-  Packing result;
-  result.params = params;
-  const int n = params.block_count();
-  const PackingRegion region = packing_region(params);
-  const double L = params.box_length;
-  const double H = params.box_height;
-  const double t = params.block.thickness;
-  const double bin = std::max(params.block.width, params.block.height);
+// The box of a packing: L, H, t (m) and the porosity bins' width (the larger block side, m).
+struct PackingBox {
+  double L, H, t, bin;
+};
+PackingBox box_of(const PackingParams& params) {
+  return {params.box_length, params.box_height, params.block.thickness,
+          std::max(params.block.width, params.block.height)};
+}
+
+// Simulated work of the preparation's worlds, summed.
+struct Work {
   std::uint64_t steps = 0, particle_steps = 0;
-
-  // 1. Random placement and deposition at the deposition friction, under the drag.
-  std::vector<PackedParticle> particles;
-  {
-    EngineParams e = params.engine;
-    e.friction_particle = params.deposition_friction;
-    e.friction_wall = params.deposition_friction;
-    e.global_damping = params.deposition_damping;
-    PrismWorld world(e);
-    add_shear_box(world, L, H, region.wall_top, 0.0);
-    Rng rng(params.seed);
-    const int placed = place_random_blocks(world, rng, n, params.block, 0.0, L, 0.0, region.fill_height);
-    if (placed < n)
-      throw Error(ErrorCode::invalid_input,
-                  fmt::format("only {} of {} blocks could be placed without overlap in the {} m long box", placed, n, L));
-    result.blocks_placed = static_cast<std::uint64_t>(placed);
-    // Fall time of the highest block, then until the bed is still.
-    const double fall = std::sqrt(2.0 * region.fill_height / std::max(1e-9, -e.gravity.y()));
-    result.deposition_time = settle_phase(world, "deposition", fall, params.deposition_time_limit,
-                                          params.settle_kinetic_energy, progress);
-    result.porosity_after_deposition = measure_porosity(world, L, t, bin).porosity;
-    particles = extract_particles(world);
+  void add(const PrismWorld& world) {
     steps += world.counters().steps;
     particle_steps += world.counters().particle_steps;
   }
+};
 
-  // 2. Vibration at the deposition friction, in bursts of whole cycles, each followed by
-  //    settling: for vibration_time (fill mode), or until the target porosity is reached.
-  {
-    EngineParams prep = params.engine;
-    prep.friction_particle = params.deposition_friction;
-    prep.friction_wall = params.deposition_friction;
-    PrismWorld world(prep);
-    const ShearBoxWalls walls = add_shear_box(world, L, H, region.wall_top, 0.0);
-    add_particles(world, particles, t);
-    const std::uint32_t moving[] = {walls.floor, walls.lower_left, walls.lower_right, walls.lower_flange,
-                                    walls.upper_left, walls.upper_right, walls.upper_flange};
-    const double dt = params.engine.time_step;
-    double porosity = result.porosity_after_deposition;
-    // Aim inside the tolerance band, not at its edge: the last settling moves φ a little.
-    const double goal = params.target_porosity + 0.5 * params.porosity_tolerance;
-    const double burst = params.fills_to_height() ? std::min(params.vibration_burst, params.vibration_time)
-                                                   : params.vibration_burst;
-    const int cycles_per_burst = std::max(1, static_cast<int>(std::lround(burst * params.vibration_frequency)));
-    const std::uint64_t burst_steps =
-        std::max<std::uint64_t>(1, static_cast<std::uint64_t>(std::llround(cycles_per_burst / (params.vibration_frequency * dt))));
-    auto more = [&]() {
-      if (params.fills_to_height()) return result.vibration_time < params.vibration_time - 0.5 * dt;
-      return porosity > goal && result.vibration_time < params.vibration_time_limit;
-    };
-    while (more()) {
-      for (std::uint32_t b : moving)
-        world.set_boundary_oscillation(b, Vec2(params.vibration_amplitude, 0.0), params.vibration_frequency);
-      const std::uint64_t chunk = std::max<std::uint64_t>(1, steps_for(0.01, dt));
-      for (std::uint64_t done = 0; done < burst_steps;) {
-        const std::uint64_t k = std::min(chunk, burst_steps - done);
-        world.run(k);
-        done += k;
-        require_continue(progress, Progress{.phase = "vibration", .time = world.time(), .porosity = porosity,
-                                            .steps = world.step_count(), .particles = world.particle_count()});
-      }
-      result.vibration_time += static_cast<double>(burst_steps) * dt;
-      for (std::uint32_t b : moving) world.set_boundary_oscillation(b, Vec2(0.0, 0.0), 0.0);
-      result.settle_time += settle_phase(world, "settling", 0.02, params.settle_time_limit,
-                                         params.settle_kinetic_energy, progress, porosity);
-      porosity = measure_porosity(world, L, t, bin).porosity;
+// 1. Random placement and deposition at the deposition friction, under the drag.
+std::vector<PackedParticle> deposit(const PackingParams& params, int n, const ProgressCallback& progress,
+                                    Packing& result, Work& work) {
+  const PackingRegion region = packing_region(params);
+  const auto [L, H, t, bin] = box_of(params);
+  std::vector<PackedParticle> particles;
+  EngineParams e = params.engine;
+  e.friction_particle = params.deposition_friction;
+  e.friction_wall = params.deposition_friction;
+  e.global_damping = params.deposition_damping;
+  PrismWorld world(e);
+  add_shear_box(world, L, H, region.wall_top, 0.0);
+  Rng rng(params.seed);
+  const int placed = place_random_blocks(world, rng, n, params.block, 0.0, L, 0.0, region.fill_height);
+  if (placed < n)
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("only {} of {} blocks could be placed without overlap in the {} m long box", placed, n, L));
+  result.blocks_placed = static_cast<std::uint64_t>(placed);
+  // Fall time of the highest block, then until the bed is still.
+  const double fall = std::sqrt(2.0 * region.fill_height / std::max(1e-9, -e.gravity.y()));
+  result.deposition_time = settle_phase(world, "deposition", fall, params.deposition_time_limit,
+                                        params.settle_kinetic_energy, progress);
+  result.porosity_after_deposition = measure_porosity(world, L, t, bin).porosity;
+  particles = extract_particles(world);
+  work.add(world);
+  return particles;
+}
+
+// 2. Vibration at the deposition friction, in bursts of whole cycles, each followed by
+//    settling: for vibration_time (fill mode), or until the target porosity is reached.
+std::vector<PackedParticle> vibrate(const PackingParams& params, std::vector<PackedParticle> particles,
+                                    const ProgressCallback& progress, Packing& result, Work& work) {
+  const PackingRegion region = packing_region(params);
+  const auto [L, H, t, bin] = box_of(params);
+  EngineParams prep = params.engine;
+  prep.friction_particle = params.deposition_friction;
+  prep.friction_wall = params.deposition_friction;
+  PrismWorld world(prep);
+  const ShearBoxWalls walls = add_shear_box(world, L, H, region.wall_top, 0.0);
+  add_particles(world, particles, t);
+  const std::uint32_t moving[] = {walls.floor, walls.lower_left, walls.lower_right, walls.lower_flange,
+                                  walls.upper_left, walls.upper_right, walls.upper_flange};
+  const double dt = params.engine.time_step;
+  double porosity = result.porosity_after_deposition;
+  // Aim inside the tolerance band, not at its edge: the last settling moves φ a little.
+  const double goal = params.target_porosity + 0.5 * params.porosity_tolerance;
+  const double burst = params.fills_to_height() ? std::min(params.vibration_burst, params.vibration_time)
+                                                 : params.vibration_burst;
+  const int cycles_per_burst = std::max(1, static_cast<int>(std::lround(burst * params.vibration_frequency)));
+  const std::uint64_t burst_steps =
+      std::max<std::uint64_t>(1, static_cast<std::uint64_t>(std::llround(cycles_per_burst / (params.vibration_frequency * dt))));
+  auto more = [&]() {
+    if (params.fills_to_height()) return result.vibration_time < params.vibration_time - 0.5 * dt;
+    return porosity > goal && result.vibration_time < params.vibration_time_limit;
+  };
+  while (more()) {
+    for (std::uint32_t b : moving)
+      world.set_boundary_oscillation(b, Vec2(params.vibration_amplitude, 0.0), params.vibration_frequency);
+    const std::uint64_t chunk = std::max<std::uint64_t>(1, steps_for(0.01, dt));
+    for (std::uint64_t done = 0; done < burst_steps;) {
+      const std::uint64_t k = std::min(chunk, burst_steps - done);
+      world.run(k);
+      done += k;
+      require_continue(progress, Progress{.phase = "vibration", .time = world.time(), .porosity = porosity,
+                                          .steps = world.step_count(), .particles = world.particle_count()});
     }
+    result.vibration_time += static_cast<double>(burst_steps) * dt;
+    for (std::uint32_t b : moving) world.set_boundary_oscillation(b, Vec2(0.0, 0.0), 0.0);
     result.settle_time += settle_phase(world, "settling", 0.02, params.settle_time_limit,
                                        params.settle_kinetic_energy, progress, porosity);
-    particles = extract_particles(world);
-    steps += world.counters().steps;
-    particle_steps += world.counters().particle_steps;
+    porosity = measure_porosity(world, L, t, bin).porosity;
   }
+  result.settle_time += settle_phase(world, "settling", 0.02, params.settle_time_limit,
+                                     params.settle_kinetic_energy, progress, porosity);
+  particles = extract_particles(world);
+  work.add(world);
+  return particles;
+}
 
-  // 3. Fill mode: the excess is struck off the top, so that the surface lies at H.
-  if (params.fills_to_height()) result.blocks_removed = strike_off(particles, H, L, t, bin);
-
-  // 4. At rest at the material's own friction, without drag: what the shear test starts from.
-  //    A stored packing keeps poses and velocities, not the contacts' tangential springs, so
-  //    whoever loads it starts with every friction force at zero: blocks held on a slope by
-  //    friction alone slip (millimetres, measured) until their springs build up again. So the
-  //    bed is released again from its stored form until a release moves nothing: no block
-  //    more than kReleaseDrift of a block height.
+// 4. At rest at the material's own friction, without drag: what the shear test starts from.
+//    A stored packing keeps poses and velocities, not the contacts' tangential springs, so
+//    whoever loads it starts with every friction force at zero: blocks held on a slope by
+//    friction alone slip (millimetres, measured) until their springs build up again. So the
+//    bed is released again from its stored form until a release moves nothing: no block
+//    more than kReleaseDrift of a block height.
+// Returns the last release's rest record; `particles` become the bed at rest.
+Rest bring_to_rest(const PackingParams& params, std::vector<PackedParticle>& particles,
+                   const ProgressCallback& progress, Packing& result, Work& work) {
+  const PackingRegion region = packing_region(params);
+  const auto [L, H, t, bin] = box_of(params);
   constexpr int kMaxReleases = 8;
   const double drift_limit = std::max(kReleaseDrift * params.block.height, kReleaseDriftFloor);
   Rest rest;
-  std::uint64_t rest_steps = 0, rest_particle_steps = 0;
   double drift = 0.0;
   for (int release = 0; release < kMaxReleases; ++release) {
     PrismWorld world(params.engine);
@@ -369,22 +382,40 @@ Packing make_packing(const PackingParams& params, const ProgressCallback& progre
     drift = 0.0;
     for (std::size_t i = 0; i < start.size(); ++i) drift = std::max(drift, (world.positions()[i] - start[i]).norm());
     particles = extract_particles(world);
-    rest_steps += world.counters().steps;
-    rest_particle_steps += world.counters().particle_steps;
+    work.add(world);
     ++result.rest_releases;
     if (r.reached && drift < drift_limit) break;
   }
   result.rest_time = rest.time;
   result.rest_speed = rest.speed;
   result.rest_drift = drift;
+  return rest;
+}
+
+}  // namespace
+
+Packing make_packing(const PackingParams& params, const ProgressCallback& progress) {
+  validate(params);
+  Packing result;
+  result.params = params;
+  const int n = params.block_count();
+  const auto [L, H, t, bin] = box_of(params);
+  Work work;
+
+  std::vector<PackedParticle> particles = deposit(params, n, progress, result, work);
+  particles = vibrate(params, std::move(particles), progress, result, work);
+  // 3. Fill mode: the excess is struck off the top, so that the surface lies at H.
+  if (params.fills_to_height()) result.blocks_removed = strike_off(particles, H, L, t, bin);
+  const Rest rest = bring_to_rest(params, particles, progress, result, work);
+
   std::vector<ConvexPolygon> shapes;
   for (const PackedParticle& p : particles) shapes.emplace_back(p.vertices.begin(), p.vertices.end());
   const PorosityMeasurement m = measure_porosity(shapes, L, t, bin);
   result.porosity = m.porosity;
   result.surface_height = m.surface_height;
   result.particles = std::move(particles);
-  result.steps = steps + rest_steps;
-  result.particle_steps = particle_steps + rest_particle_steps;
+  result.steps = work.steps;
+  result.particle_steps = work.particle_steps;
   // A bed that still creeps by a few hundredths of a millimetre per release after kMaxReleases
   // is kept (measured: small blocks, seed 1, 0.07 mm, 0.35 % of a block height): at rest by the
   // speed criterion, its last drift recorded. Storing the contacts' springs with the packing

@@ -175,12 +175,18 @@ struct MohrRecord {
   MohrCoulombFit fit;
 };
 
-}  // namespace
+// The parameters of every configuration flattened to path -> value, its block width (NaN when
+// unknown), and the paths that vary across the campaign.
+struct CampaignParameters {
+  std::vector<std::map<std::string, std::string>> flat;
+  std::vector<double> width;
+  std::set<std::string> varying;
+};
+using MohrRecords = std::map<std::pair<std::vector<std::size_t>, std::string>, MohrRecord>;
+const std::vector<std::string> kQuantities = {"mean_shear_resistance", "max_shear_strength"};
 
-v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<AnalysisConfiguration>& cfgs) {
-  v1::CampaignAnalysis out;
-  out.set_campaign_id(campaign_id);
-
+// Per configuration: the statistics of its succeeded runs.
+void summarise_configurations(v1::CampaignAnalysis& out, const std::vector<AnalysisConfiguration>& cfgs) {
   for (const AnalysisConfiguration& c : cfgs) {
     v1::ConfigurationSummary* s = out.add_configurations();
     s->set_configuration(c.name);
@@ -212,9 +218,14 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
     s->set_succeeded(static_cast<int>(c.results.size()));
   }
 
-  // Flattened parameters and the paths that vary across the campaign.
-  std::vector<std::map<std::string, std::string>> flat(cfgs.size());
-  std::vector<double> width(cfgs.size(), std::nan(""));
+}
+
+CampaignParameters parameters_of(const std::vector<AnalysisConfiguration>& cfgs) {
+  CampaignParameters out;
+  std::vector<std::map<std::string, std::string>>& flat = out.flat;
+  flat.resize(cfgs.size());
+  std::vector<double>& width = out.width;
+  width.assign(cfgs.size(), std::nan(""));
   for (std::size_t i = 0; i < cfgs.size(); ++i) {
     try {
       const json parameters = json::parse(cfgs[i].parameters_json);
@@ -224,18 +235,23 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
       flat[i].clear();
     }
   }
-  std::set<std::string> varying;
+  std::set<std::string>& varying = out.varying;
   for (std::size_t i = 1; i < cfgs.size(); ++i) {
     for (const auto& [path, value] : flat[i]) {
       auto it = flat[0].find(path);
       if (it == flat[0].end() || it->second != value) varying.insert(path);
     }
   }
-  const std::vector<std::string> quantities = {"mean_shear_resistance", "max_shear_strength"};
+  return out;
+}
 
-  // Mohr-Coulomb: τ = c_R + P tan φ_R over every succeeded run of the group. The fits are kept by
-  // (members, quantity) for the box-length study below.
-  std::map<std::pair<std::vector<std::size_t>, std::string>, MohrRecord> mohr_records;
+// Mohr-Coulomb: τ = c_R + P tan φ_R over every succeeded run of the group. The fits are returned by
+// (members, quantity) for the box-length study.
+MohrRecords fit_mohr_coulomb_groups(v1::CampaignAnalysis& out, const std::vector<AnalysisConfiguration>& cfgs,
+                                    const CampaignParameters& cp) {
+  const auto& [flat, width, varying] = cp;
+  const std::vector<std::string>& quantities = kQuantities;
+  MohrRecords mohr_records;
   for (const Group& g : group_by(cfgs, flat, varying, {kPressurePath})) {
     for (const std::string& qn : quantities) {
       std::vector<double> p, tau;
@@ -273,8 +289,14 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
       }
     }
   }
+  return mohr_records;
+}
 
-  // Strength effect: y(c) = a − (a − b) exp(−c / c0), a = the c = ∞ mean.
+// Strength effect: y(c) = a − (a − b) exp(−c / c0), a = the c = ∞ mean.
+void fit_strength_groups(v1::CampaignAnalysis& out, const std::vector<AnalysisConfiguration>& cfgs,
+                         const CampaignParameters& cp) {
+  const auto& [flat, width, varying] = cp;
+  const std::vector<std::string>& quantities = kQuantities;
   for (const Group& g : group_by(cfgs, flat, varying, {kCohesionPath})) {
     for (const std::string& qn : quantities) {
       std::vector<double> inf_values, c, y;
@@ -322,9 +344,14 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
       }
     }
   }
+}
 
-  // Box length: c_R(x) = a − (a − b) exp(−k x) and φ_R(x) = intercept + slope x, x = L / w, over
-  // the Mohr-Coulomb fits of the configurations that differ only in L (and P).
+// Box length: c_R(x) = a − (a − b) exp(−k x) and φ_R(x) = intercept + slope x, x = L / w, over
+// the Mohr-Coulomb fits of the configurations that differ only in L (and P).
+void fit_box_length_families(v1::CampaignAnalysis& out, const std::vector<AnalysisConfiguration>& cfgs,
+                             const CampaignParameters& cp, const MohrRecords& mohr_records) {
+  const auto& [flat, width, varying] = cp;
+  const std::vector<std::string>& quantities = kQuantities;
   for (const Group& family : group_by(cfgs, flat, varying, {kPressurePath, kBoxLengthPath})) {
     // The family's Mohr-Coulomb groups: its members split by box length, in campaign order.
     std::map<double, std::vector<std::size_t>> by_length;
@@ -388,6 +415,18 @@ v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<A
       }
     }
   }
+}
+
+}  // namespace
+
+v1::CampaignAnalysis analyse(const std::string& campaign_id, const std::vector<AnalysisConfiguration>& cfgs) {
+  v1::CampaignAnalysis out;
+  out.set_campaign_id(campaign_id);
+  summarise_configurations(out, cfgs);
+  const CampaignParameters cp = parameters_of(cfgs);
+  const MohrRecords mohr = fit_mohr_coulomb_groups(out, cfgs, cp);
+  fit_strength_groups(out, cfgs, cp);
+  fit_box_length_families(out, cfgs, cp, mohr);
   return out;
 }
 

@@ -753,6 +753,117 @@ void Store::revive_for_submission_locked(const std::string& run_id, v1::RunState
   db_->query("UPDATE runs SET priority = MAX(priority, ?2) WHERE id = ?1", run_id, priority).run();
 }
 
+// submit(), under mutex_ in its first transaction: the campaign's row (created, or found half
+// stored by a server that stopped during the submission) and its configurations. False when the
+// campaign is complete already: `out` then holds it.
+bool Store::begin_submission_locked(const NewCampaign& nc, std::int64_t now, SubmitOutcome& out) {
+  bool exists = false;
+  {
+    auto q = db_->query("SELECT complete, cancelled, name FROM campaigns WHERE id = ?1", nc.id);
+    if (q.step()) {
+      exists = true;
+      if (q.i64(0) != 0) {
+        if (!q.is_null(1))
+          throw ServiceError(
+              StatusCode::FAILED_PRECONDITION,
+              fmt::format("campaign {} '{:.80}' was cancelled at {}; resubmitting does not revive its runs: "
+                          "`rubble retry --campaign {}` requeues its cancelled and failed runs",
+                          nc.id, q.text(2), utc_time(q.i64(1)), nc.id));
+        out.campaign = campaign_locked(*db_, nc.id);
+        return false;
+      }
+    }
+  }
+  if (exists) {
+    spdlog::warn("campaign {} was left half stored (the server stopped during its submission): completing it", nc.id);
+  } else {
+    db_->query(
+           "INSERT INTO campaigns(id, name, spec_sha, spec_pb, priority, max_attempts, "
+           "configuration_count, packing_seed_count, created, complete) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, 0)",
+           nc.id, nc.name, nc.spec_sha, Blob{nc.spec_pb}, nc.priority, nc.max_attempts,
+           static_cast<int>(nc.configurations.size()), nc.packing_seed_count, now)
+        .run();
+  }
+  for (std::size_t i = 0; i < nc.configurations.size(); ++i) {
+    const NewConfiguration& c = nc.configurations[i];
+    db_->query(
+           "INSERT OR IGNORE INTO configurations(campaign_id, position, name, grp, parameters_pb, "
+           "parameters_json, size, box_length, pressure, cohesion) "
+           "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+           nc.id, static_cast<int>(i), c.name, c.group, Blob{c.parameters_pb}, c.parameters_json,
+           c.size, c.box_length, c.pressure, c.cohesion)
+        .run();
+  }
+  return true;
+}
+
+// submit(): one packing of the campaign: a new one QUEUED; a cancelled one revived (this campaign
+// wants it); linked to the campaign either way.
+void Store::store_packing_locked(const NewCampaign& nc, const NewRun& p, std::int64_t now, SubmitOutcome& out) {
+  require_transition(v1::RUN_STATE_UNSPECIFIED, kQueued);
+  db_->query(
+         "INSERT OR IGNORE INTO runs(id, kind, parameters_json, packing_seed, priority, state, "
+         "max_attempts, created) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+         p.id, kPacking, p.parameters_json, p.packing_seed, nc.priority, kQueued, nc.max_attempts, now)
+      .run();
+  if (db_->changes() > 0) ++out.new_runs;
+  else revive_for_submission_locked(p.id, kQueued, "", std::nullopt, nc.priority, nc.id, now);
+  db_->query(
+         "INSERT OR IGNORE INTO campaign_runs(campaign_id, run_id, configuration, grp) VALUES (?1, ?2, '', '')",
+         nc.id, p.id)
+      .run();
+}
+
+// submit(): one shear run of the campaign: QUEUED when its packing is done, FAILED when it failed,
+// CANCELLED when it was cancelled (since it was stored), WAITING otherwise; an existing run is
+// revived unless that would cancel it; linked to its configuration. `packing_state` caches the
+// packings' states within one batch.
+void Store::store_shear_run_locked(const NewCampaign& nc, const NewRun& r, PackingStates& packing_state,
+                                   std::int64_t now, SubmitOutcome& out) {
+  auto it = packing_state.find(r.packing_id);
+  if (it == packing_state.end()) {
+    auto q = db_->query("SELECT state, error FROM runs WHERE id = ?1", r.packing_id);
+    if (!q.step())
+      throw ServiceError(StatusCode::INTERNAL,
+                         fmt::format("shear run {} refers to packing {}, which is not stored", r.id, r.packing_id));
+    it = packing_state.emplace(r.packing_id, PackingState{static_cast<v1::RunState>(q.i32(0)), q.text(1)}).first;
+  }
+  const PackingState& ps = it->second;
+  v1::RunState state = kWaiting;
+  std::string error;
+  std::optional<std::int64_t> finished;
+  if (ps.state == kSucceeded) {
+    state = kQueued;
+  } else if (ps.state == kFailed) {
+    state = kFailed;
+    error = clip(fmt::format("packing {} failed: {}", r.packing_id, ps.error));
+    finished = now;
+  } else if (ps.state == kCancelled) {
+    state = kCancelled;
+    error = fmt::format("packing {} was cancelled", r.packing_id);
+    finished = now;
+  }
+  require_transition(v1::RUN_STATE_UNSPECIFIED, state);
+  db_->query(
+         "INSERT OR IGNORE INTO runs(id, kind, parameters_json, packing_seed, packing_id, priority, "
+         "state, max_attempts, error, created, finished) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+         r.id, kShear, r.parameters_json, r.packing_seed, r.packing_id, nc.priority, state,
+         nc.max_attempts, error, now, finished)
+      .run();
+  if (db_->changes() > 0) {
+    ++out.new_runs;
+    if (state == kFailed) add_event(*db_, r.id, now, "failed", error);
+    if (state == kCancelled) add_event(*db_, r.id, now, "cancelled", error);
+  } else if (state != kCancelled) {
+    revive_for_submission_locked(r.id, state, error, finished, nc.priority, nc.id, now);
+  }
+  const NewConfiguration& c = nc.configurations.at(static_cast<std::size_t>(r.configuration));
+  db_->query(
+         "INSERT OR IGNORE INTO campaign_runs(campaign_id, run_id, configuration, grp) VALUES (?1, ?2, ?3, ?4)",
+         nc.id, r.id, c.name, c.group)
+      .run();
+}
+
 SubmitOutcome Store::submit(const NewCampaign& nc) {
   // One submission per campaign id at a time: of two concurrent ones, the second waits here and
   // then finds the campaign complete (created = false).
@@ -783,43 +894,7 @@ SubmitOutcome Store::submit(const NewCampaign& nc) {
   {
     std::lock_guard lock(mutex_);
     Transaction t(*db_);
-    bool exists = false;
-    {
-      auto q = db_->query("SELECT complete, cancelled, name FROM campaigns WHERE id = ?1", nc.id);
-      if (q.step()) {
-        exists = true;
-        if (q.i64(0) != 0) {
-          if (!q.is_null(1))
-            throw ServiceError(
-                StatusCode::FAILED_PRECONDITION,
-                fmt::format("campaign {} '{:.80}' was cancelled at {}; resubmitting does not revive its runs: "
-                            "`rubble retry --campaign {}` requeues its cancelled and failed runs",
-                            nc.id, q.text(2), utc_time(q.i64(1)), nc.id));
-          out.campaign = campaign_locked(*db_, nc.id);
-          return out;
-        }
-      }
-    }
-    if (exists) {
-      spdlog::warn("campaign {} was left half stored (the server stopped during its submission): completing it", nc.id);
-    } else {
-      db_->query(
-             "INSERT INTO campaigns(id, name, spec_sha, spec_pb, priority, max_attempts, "
-             "configuration_count, packing_seed_count, created, complete) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, 0)",
-             nc.id, nc.name, nc.spec_sha, Blob{nc.spec_pb}, nc.priority, nc.max_attempts,
-             static_cast<int>(nc.configurations.size()), nc.packing_seed_count, now)
-          .run();
-    }
-    for (std::size_t i = 0; i < nc.configurations.size(); ++i) {
-      const NewConfiguration& c = nc.configurations[i];
-      db_->query(
-             "INSERT OR IGNORE INTO configurations(campaign_id, position, name, grp, parameters_pb, "
-             "parameters_json, size, box_length, pressure, cohesion) "
-             "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
-             nc.id, static_cast<int>(i), c.name, c.group, Blob{c.parameters_pb}, c.parameters_json,
-             c.size, c.box_length, c.pressure, c.cohesion)
-          .run();
-    }
+    if (!begin_submission_locked(nc, now, out)) return out;
     t.commit();
   }
 
@@ -859,78 +934,17 @@ SubmitOutcome Store::submit(const NewCampaign& nc) {
       }
     } timer{batch_start, longest_batch_us, batches};
     Transaction t(*db_);
-    struct PackingState {
-      v1::RunState state;
-      std::string error;
-    };
-    std::unordered_map<std::string, PackingState> packing_state;
+    PackingStates packing_state;
     for (; k < batch_end; ++k) {
       // A batch also ends after kSubmitBatchMillis (checked every 16 runs): on a slow or busy
       // machine 500 runs can take longer than a heartbeat should wait.
       if (k % 16 == 15 && k > batch_begin && std::chrono::steady_clock::now() - batch_start > kSubmitBatchMillis)
         break;
       if (k < nc.packings.size()) {
-        // Packings: new ones QUEUED; cancelled ones revived (this campaign wants them).
-        const NewRun& p = nc.packings[k];
-        require_transition(v1::RUN_STATE_UNSPECIFIED, kQueued);
-        db_->query(
-               "INSERT OR IGNORE INTO runs(id, kind, parameters_json, packing_seed, priority, state, "
-               "max_attempts, created) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-               p.id, kPacking, p.parameters_json, p.packing_seed, nc.priority, kQueued, nc.max_attempts, now)
-            .run();
-        if (db_->changes() > 0) ++out.new_runs;
-        else revive_for_submission_locked(p.id, kQueued, "", std::nullopt, nc.priority, nc.id, now);
-        db_->query(
-               "INSERT OR IGNORE INTO campaign_runs(campaign_id, run_id, configuration, grp) VALUES (?1, ?2, '', '')",
-               nc.id, p.id)
-            .run();
+        store_packing_locked(nc, nc.packings[k], now, out);
         continue;
       }
-      // Shear runs: QUEUED when the packing is done, FAILED when it failed, CANCELLED when it
-      // was cancelled (since it was stored), WAITING otherwise.
-      const NewRun& r = nc.shear_runs[k - nc.packings.size()];
-      auto it = packing_state.find(r.packing_id);
-      if (it == packing_state.end()) {
-        auto q = db_->query("SELECT state, error FROM runs WHERE id = ?1", r.packing_id);
-        if (!q.step())
-          throw ServiceError(StatusCode::INTERNAL,
-                             fmt::format("shear run {} refers to packing {}, which is not stored", r.id, r.packing_id));
-        it = packing_state.emplace(r.packing_id, PackingState{static_cast<v1::RunState>(q.i32(0)), q.text(1)}).first;
-      }
-      const PackingState& ps = it->second;
-      v1::RunState state = kWaiting;
-      std::string error;
-      std::optional<std::int64_t> finished;
-      if (ps.state == kSucceeded) {
-        state = kQueued;
-      } else if (ps.state == kFailed) {
-        state = kFailed;
-        error = clip(fmt::format("packing {} failed: {}", r.packing_id, ps.error));
-        finished = now;
-      } else if (ps.state == kCancelled) {
-        state = kCancelled;
-        error = fmt::format("packing {} was cancelled", r.packing_id);
-        finished = now;
-      }
-      require_transition(v1::RUN_STATE_UNSPECIFIED, state);
-      db_->query(
-             "INSERT OR IGNORE INTO runs(id, kind, parameters_json, packing_seed, packing_id, priority, "
-             "state, max_attempts, error, created, finished) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
-             r.id, kShear, r.parameters_json, r.packing_seed, r.packing_id, nc.priority, state,
-             nc.max_attempts, error, now, finished)
-          .run();
-      if (db_->changes() > 0) {
-        ++out.new_runs;
-        if (state == kFailed) add_event(*db_, r.id, now, "failed", error);
-        if (state == kCancelled) add_event(*db_, r.id, now, "cancelled", error);
-      } else if (state != kCancelled) {
-        revive_for_submission_locked(r.id, state, error, finished, nc.priority, nc.id, now);
-      }
-      const NewConfiguration& c = nc.configurations.at(static_cast<std::size_t>(r.configuration));
-      db_->query(
-             "INSERT OR IGNORE INTO campaign_runs(campaign_id, run_id, configuration, grp) VALUES (?1, ?2, ?3, ?4)",
-             nc.id, r.id, c.name, c.group)
-          .run();
+      store_shear_run_locked(nc, nc.shear_runs[k - nc.packings.size()], packing_state, now, out);
     }
     if (k == total) {
       db_->query("UPDATE campaigns SET complete = 1 WHERE id = ?1", nc.id).run();

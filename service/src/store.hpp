@@ -320,6 +320,16 @@ class Store {
   void revive_for_submission_locked(const std::string& run_id, v1::RunState to, const std::string& error,
                                     std::optional<std::int64_t> finished, int priority,
                                     const std::string& campaign_id, std::int64_t now);
+  // submit()'s steps (store.cpp says what each does).
+  struct PackingState {
+    v1::RunState state;
+    std::string error;
+  };
+  using PackingStates = std::unordered_map<std::string, PackingState>;
+  bool begin_submission_locked(const NewCampaign& nc, std::int64_t now, SubmitOutcome& out);
+  void store_packing_locked(const NewCampaign& nc, const NewRun& p, std::int64_t now, SubmitOutcome& out);
+  void store_shear_run_locked(const NewCampaign& nc, const NewRun& r, PackingStates& packing_state, std::int64_t now,
+                              SubmitOutcome& out);
   // retry() of one run (and its packing), appending to `out`; false when not FAILED/CANCELLED.
   bool requeue_locked(const std::string& run_id, std::int64_t now, const std::string& why,
                       std::vector<std::string>& out);
