@@ -142,7 +142,7 @@ grpc::Status abandon(grpc::ClientContext& context, grpc::ClientReaderInterface<v
 Endpoint make_endpoint(const std::string& address, const std::string& token_file, const std::string& tls_ca_file) {
   Endpoint e;
   e.address = address;
-  // The one token reader (rubble_token): a token that would break gRPC's metadata (a line break
+  // The one token reader (rubble/net/token_file.hpp): a token that would break gRPC's metadata (a line break
   // inside, control bytes, an empty file) is refused here, before any call.
   if (!token_file.empty()) {
     try {
