@@ -86,8 +86,9 @@ SettleResult settle(PrismWorld& world, const SettleOptions& o) {
     world.run(chunk);
     r.steps += chunk;
     if (o.after_chunk) o.after_chunk();
+    if (r.steps < o.min_steps) continue;  // no energy to measure before the phase may end
     r.kinetic_energy = world.kinetic_energy();
-    if (r.steps >= o.min_steps && r.kinetic_energy / n < o.ke_per_particle) {
+    if (r.kinetic_energy / n < o.ke_per_particle) {
       r.settled = true;
       break;
     }

@@ -40,7 +40,8 @@ struct SettleResult {
 
 // The one "step until at rest" loop of the engine (benchmarks, tests and the shear box's
 // settling phases): steps in chunks of `check_every` until the kinetic energy per particle is
-// below `ke_per_particle` (J) after at least `min_steps`, for at most `max_steps`; calls
+// below `ke_per_particle` (J) after at least `min_steps` (measured only from then on: the
+// result's kinetic_energy is 0 when the loop ends earlier), for at most `max_steps`; calls
 // `after_chunk` (when set) after each chunk, before the check (progress, cancellation).
 struct SettleOptions {
   std::uint64_t max_steps = 0;

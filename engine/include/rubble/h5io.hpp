@@ -23,7 +23,6 @@
 // Writes go to a temporary name in the same directory and are renamed into place, so a failed
 // run leaves no partial file. Errors throw Error(io) naming the file and the object.
 #include <cstdint>
-#include <optional>
 #include <string>
 
 #include "rubble/scene_data.hpp"
