@@ -44,6 +44,7 @@ add_library(rubble_engine
   src/overlap.cpp
   src/world.cpp
   src/world_breakage.cpp
+  src/world_state.cpp
   src/bed.cpp
   src/breakage.cpp
 )
@@ -57,9 +58,9 @@ add_library(rubble::scene ALIAS rubble_scene)
 target_link_libraries(rubble_scene PUBLIC rubble::engine rubble::analysis PRIVATE fmt::fmt)
 rubble_set_warnings(rubble_scene)
 
-add_library(rubble_hdf5 src/h5io.cpp)
+add_library(rubble_hdf5 src/h5io.cpp src/checkpointer.cpp)
 add_library(rubble::hdf5 ALIAS rubble_hdf5)
-target_link_libraries(rubble_hdf5 PUBLIC rubble::params PRIVATE rubble_hdf5_c nlohmann_json::nlohmann_json fmt::fmt)
+target_link_libraries(rubble_hdf5 PUBLIC rubble::params PRIVATE rubble_sha256 rubble_hdf5_c nlohmann_json::nlohmann_json fmt::fmt)
 rubble_set_warnings(rubble_hdf5)
 
 # The local runner.

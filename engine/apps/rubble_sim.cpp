@@ -3,7 +3,13 @@
 //   rubble-sim pack RUN.toml -o PACKING.h5 [--threads N]
 //       Makes the packing the run file describes (docs/model.md, "Specimen preparation") and saves it.
 //   rubble-sim shear RUN.toml -o RUN.h5 [--packing PACKING.h5] [--preset NAME] [--threads N]
+//                    [--checkpoint CK.h5 [--checkpoint-every SECONDS]]
 //       Runs one direct shear test; without --packing the packing is made first, in memory.
+//       With --checkpoint the run's state is saved every SECONDS of wall time (default 600) and
+//       on SIGINT/SIGTERM, to CK.h5 (each replacing the last).
+//   rubble-sim shear --resume CK.h5 -o RUN.h5 [RUN.toml [--preset NAME]] [--threads N] [--checkpoint ...]
+//       Continues the run of a checkpoint; the run file equals the uninterrupted run's. Given a
+//       run file too, its parameters must be the checkpoint's.
 //   rubble-sim summary RUN.h5 [--json]
 //       Prints the summary stored in a run file.
 //   rubble-sim presets
@@ -11,14 +17,16 @@
 //   rubble-sim settle [--blocks N] [--size small|large] [--seed S] [--threads T] [--time SECONDS]
 //       A bed of blocks dropped into a box settles under gravity; prints a summary.
 //
-// Exit status: 0 done, 2 invalid input (nothing written), 3 file error, 4 numerical failure,
-// 130 interrupted (SIGINT/SIGTERM; nothing written). A progress bar is drawn on a terminal
+// Exit status (rubble/exit_status.hpp): 0 done, 2 invalid input (nothing written; also a
+// checkpoint refused: damaged, truncated, of another engine or other parameters), 6 file error,
+// 7 numerical failure, 130 interrupted (SIGINT/SIGTERM; nothing written but the checkpoint). A progress bar is drawn on a terminal
 // only; piped or in CI the runner prints the results and nothing else.
 #include <atomic>
 #include <chrono>
 #include <csignal>
 #include <cstdio>
 #include <ctime>
+#include <memory>
 #include <string>
 
 #include <unistd.h>
@@ -28,6 +36,7 @@
 #include <nlohmann/json.hpp>
 
 #include "rubble/bed.hpp"
+#include "rubble/checkpointer.hpp"
 #include "rubble/config.hpp"
 #include "rubble/error.hpp"
 #include "rubble/exit_status.hpp"
@@ -58,8 +67,13 @@ std::string format_duration(double s) {
 class ProgressBar {
  public:
   ProgressBar() : tty_(isatty(STDERR_FILENO) != 0), start_(Clock::now()), last_(start_) {}
+  // With checkpoints a signal ends the run through the checkpointer (its last checkpoint
+  // first), not through the progress report.
+  explicit ProgressBar(bool cancel_on_interrupt) : ProgressBar() { cancel_on_interrupt_ = cancel_on_interrupt; }
   bool operator()(const Progress& p) {
-    if (g_interrupted.load()) return false;
+    // (The packing is not checkpointed: a signal while it is made ends the run at once.)
+    const bool shear_test_phase = p.phase == "release" || p.phase == "consolidation" || p.phase == "shearing";
+    if (g_interrupted.load() && (cancel_on_interrupt_ || !shear_test_phase)) return false;
     if (p.phase == "shearing") {
       // The shearing rate of this machine, from the first sample to the last one seen.
       const auto now = Clock::now();
@@ -123,6 +137,7 @@ class ProgressBar {
   double shear_particle_steps_ = 0.0;
   std::uint64_t last_steps_ = 0;
   bool drawn_ = false;
+  bool cancel_on_interrupt_ = true;
 };
 
 void apply_threads(ShearRunParams& p, int threads) {
@@ -196,23 +211,55 @@ void print_summary(const ShearRunSummary& s, const std::string& preset, double w
   if (wall > 0.0) fmt::print("  wall time            {:.2f} s, {:.3g} particle-steps/s\n", wall, rate);
 }
 
-int cmd_shear(const std::string& file, const std::string& out, const std::string& packing_file,
-              const std::string& preset_name, int threads) {
-  ShearRunParams p = load_run_file(file, preset_name);
-  apply_threads(p, threads);
+struct ShearOptions {
+  std::string file, out, packing_file, preset_name, checkpoint, resume;
+  double checkpoint_every = 600.0;
+  int threads = 0;
+};
+
+int cmd_shear(const ShearOptions& o) {
   const auto t0 = Clock::now();
   const std::string started = utc_timestamp();
+  ShearCheckpoint from;
+  CheckpointMeta from_meta;
+  ShearRunParams p;
+  if (!o.resume.empty()) {
+    from = read_checkpoint(o.resume, &from_meta);
+    p = o.file.empty() ? from.params : load_run_file(o.file, o.preset_name);
+  } else {
+    if (o.file.empty()) throw Error(ErrorCode::invalid_input, "rubble-sim shear needs RUN.toml (or --resume CK.h5)");
+    p = load_run_file(o.file, o.preset_name);
+  }
+  apply_threads(p, o.threads);
   Packing k;
-  if (!packing_file.empty()) {
-    k = read_packing(packing_file);
+  if (!o.packing_file.empty() && o.resume.empty()) {
+    k = read_packing(o.packing_file);
     k.params.engine.threads = p.packing.engine.threads;
   }
+  require_range("--checkpoint-every", o.checkpoint_every, "s", 0.0, 1.0e9);
+  std::unique_ptr<Checkpointer> keeper;
+  if (!o.checkpoint.empty())
+    keeper = std::make_unique<Checkpointer>(Checkpointer::Options{.path = o.checkpoint,
+                                                                  .every_seconds = o.checkpoint_every,
+                                                                  .stop = &g_interrupted,
+                                                                  .prior_wall_time = from_meta.wall_time,
+                                                                  .after_write = {}});
   ShearRunResult r;
   double per_metre = 0.0, shear_rate = 0.0;
   {
-    ProgressBar bar;
-    if (packing_file.empty()) k = make_packing(p.packing, std::ref(bar));
-    r = run_shear_test(k, p, std::ref(bar));
+    ProgressBar bar(keeper == nullptr);
+    ShearRunControl control;
+    control.progress = std::ref(bar);
+    if (keeper) {
+      control.checkpoint_due = [&](std::uint64_t steps) { return keeper->due(steps); };
+      control.checkpoint = [&](const ShearCheckpoint& ck) { keeper->write(ck); };
+    }
+    if (!o.resume.empty()) {
+      r = resume_shear_test(from, p, control);
+    } else {
+      if (o.packing_file.empty()) k = make_packing(p.packing, std::ref(bar));
+      r = run_shear_test(k, p, control);
+    }
     per_metre = bar.shear_seconds_per_metre();
     shear_rate = bar.shear_particle_steps_per_second();
   }
@@ -222,21 +269,34 @@ int cmd_shear(const std::string& file, const std::string& out, const std::string
   meta.fidelity_json = to_canonical_json(p.fidelity);
   meta.host = host_name();
   meta.started = started;
-  meta.wall_time = wall;
+  meta.wall_time = wall + from_meta.wall_time;
   // The packing's own steps count only when it was made here, in this wall time.
-  const std::uint64_t packing_steps = packing_file.empty() ? k.particle_steps : 0;
-  meta.particle_steps_per_second = static_cast<double>(r.summary.particle_steps + packing_steps) / std::max(wall, 1e-9);
+  const std::uint64_t packing_steps = o.packing_file.empty() && o.resume.empty() ? k.particle_steps : 0;
+  const std::uint64_t resumed_particle_steps =
+      o.resume.empty() ? 0 : static_cast<std::uint64_t>(from.state.ints("world.engine_counters").at(1));
+  meta.particle_steps_per_second =
+      static_cast<double>(r.summary.particle_steps - resumed_particle_steps + packing_steps) / std::max(wall, 1e-9);
   meta.threads = p.engine.threads;
-  write_run(out, r, meta);
-  fmt::print("shear test: {} blocks ({}), L = {} m, P = {} Pa, c = {} Pa, seed {}\n", k.particles.size(),
+  meta.resumed_steps = o.resume.empty() ? 0 : from.steps;
+  meta.resumed_from = o.resume.empty() ? "" : from_meta.digest;
+  write_run(o.out, r, meta);
+  fmt::print("shear test: {} blocks ({}), L = {} m, P = {} Pa, c = {} Pa, seed {}\n", r.summary.initial_particles,
              p.packing.size_class, p.packing.box_length, p.confining_pressure, p.breakage.internal_cohesion,
              p.packing.seed);
-  fmt::print("  packing porosity     {:.4f}{}\n", k.porosity, packing_file.empty() ? "" : " (from " + packing_file + ")");
+  if (!o.resume.empty())
+    fmt::print("  resumed              from {} at step {} ({}, t = {:.4f} s, δ = {:.4f} m)\n", o.resume, from.steps,
+               from.phase, from.time, from.shear_displacement);
+  else
+    fmt::print("  packing porosity     {:.4f}{}\n", k.porosity,
+               o.packing_file.empty() ? "" : " (from " + o.packing_file + ")");
   print_summary(r.summary, p.fidelity.preset, wall, meta.particle_steps_per_second);
   if (per_metre > 0.0)
     fmt::print("  shearing             {:.2f} s per cm of δ, {:.3g} particle-steps/s; δ_max = 0.4 m would take {}\n",
                per_metre * 0.01, shear_rate, format_duration(per_metre * 0.4));
-  fmt::print("  written              {}\n", out);
+  if (keeper)
+    fmt::print("  checkpoints          {} written to {} ({:.3f} s writing)\n", keeper->written(), o.checkpoint,
+               keeper->write_seconds());
+  fmt::print("  written              {}\n", o.out);
   // Breakage the time step held back (fidelity.fragment_time_step = "refuse" only): a fragment
   // is then made only when its own critical step is at least Δt / time_step_safety.
   const BreakageCounters& b = r.summary.breakage;
@@ -388,12 +448,17 @@ int main(int argc, char** argv) {
   pack->add_option("-o,--output", out, "packing file to write (.h5)")->required();
   pack->add_option("--threads", threads, "threads of one step (results do not depend on it)");
 
+  ShearOptions so;
   CLI::App* shear = app.add_subcommand("shear", "run one direct shear test and save it (HDF5, XDMF)");
-  shear->add_option("RUN.toml", file, "run parameter file")->required();
-  shear->add_option("-o,--output", out, "run file to write (.h5)")->required();
-  shear->add_option("--packing", packing_file, "start from this saved packing instead of making one");
-  shear->add_option("--preset", preset_name, "fidelity preset, replacing the file's [fidelity] table");
-  shear->add_option("--threads", threads, "threads of one step (results do not depend on it)");
+  shear->add_option("RUN.toml", so.file, "run parameter file (optional with --resume)");
+  shear->add_option("-o,--output", so.out, "run file to write (.h5)")->required();
+  auto* packing_option = shear->add_option("--packing", so.packing_file, "start from this saved packing instead of making one");
+  shear->add_option("--preset", so.preset_name, "fidelity preset, replacing the file's [fidelity] table");
+  shear->add_option("--threads", so.threads, "threads of one step (results do not depend on it)");
+  shear->add_option("--checkpoint", so.checkpoint, "save the run's state to this file (HDF5) as it runs and on SIGINT/SIGTERM");
+  shear->add_option("--checkpoint-every", so.checkpoint_every, "wall time between checkpoints, s (0: only on a signal)")
+      ->capture_default_str();
+  shear->add_option("--resume", so.resume, "continue the run of this checkpoint")->excludes(packing_option);
 
   CLI::App* summary = app.add_subcommand("summary", "print the summary of a run file");
   summary->add_option("RUN.h5", file, "run file")->required();
@@ -420,7 +485,7 @@ int main(int argc, char** argv) {
   std::signal(SIGTERM, on_signal);
   try {
     if (*pack) return cmd_pack(file, out, threads);
-    if (*shear) return cmd_shear(file, out, packing_file, preset_name, threads);
+    if (*shear) return cmd_shear(so);
     if (*summary) return cmd_summary(file, json);
     if (*presets) return cmd_presets();
     if (*settle) return run_settle(blocks, size, seed, settle_threads, sim_time, length);

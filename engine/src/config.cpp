@@ -920,3 +920,28 @@ ShearRunParams shear_run_params_from_json(std::string_view json) {
 }
 
 }  // namespace rubble
+
+namespace rubble {
+
+std::string run_difference(const ShearRunParams& a, const ShearRunParams& b) {
+  const nlohmann::json fa = nlohmann::json::parse(to_canonical_json(a)).flatten();
+  const nlohmann::json fb = nlohmann::json::parse(to_canonical_json(b)).flatten();
+  if (fa == fb) return "";
+  // JSON pointers ("/fidelity/time_step") as the run file's dotted names.
+  auto dotted = [](std::string pointer) {
+    if (!pointer.empty() && pointer[0] == '/') pointer.erase(0, 1);
+    for (char& c : pointer)
+      if (c == '/') c = '.';
+    return pointer;
+  };
+  for (const auto& [key, value] : fa.items()) {
+    const auto other = fb.find(key);
+    if (other == fb.end()) return fmt::format("{}: {} against nothing", dotted(key), value.dump());
+    if (*other != value) return fmt::format("{}: {} against {}", dotted(key), value.dump(), other->dump());
+  }
+  for (const auto& [key, value] : fb.items())
+    if (!fa.contains(key)) return fmt::format("{}: nothing against {}", dotted(key), value.dump());
+  return "the canonical forms differ";
+}
+
+}  // namespace rubble

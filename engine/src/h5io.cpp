@@ -9,6 +9,7 @@
 // place; anything that fails on the way removes the temporary files, so a reader never sees a
 // half-written file at `path`.
 #include "rubble/h5io.hpp"
+#include "rubble/scene_fields.hpp"
 
 #include <hdf5.h>
 #include <unistd.h>
@@ -17,6 +18,7 @@
 #include <ctime>
 #include <filesystem>
 #include <fstream>
+#include <fcntl.h>
 #include <limits>
 #include <string>
 #include <string_view>
@@ -28,6 +30,7 @@
 #include <nlohmann/json.hpp>
 
 #include "rubble/config.hpp"
+#include "rubble/sha256.hpp"
 #include "rubble/error.hpp"
 #include "rubble/version.hpp"
 
@@ -372,9 +375,14 @@ Id file_access(const std::string& file) {
   return fapl;
 }
 
-Node create_file(const std::string& temporary, const std::string& file) {
+// `userblock`: bytes HDF5 leaves to the application at the start of the file (0, or a power of
+// two of at least 512).
+Node create_file(const std::string& temporary, const std::string& file, hsize_t userblock = 0) {
   Id fapl = file_access(file);
-  const hid_t id = H5Fcreate(temporary.c_str(), H5F_ACC_TRUNC, kDefault, fapl.get());
+  Id fcpl(H5Pcreate(H5P_FILE_CREATE), H5Pclose);
+  if (fcpl.get() < 0 || (userblock > 0 && H5Pset_userblock(fcpl.get(), userblock) < 0))
+    io_error(file, "cannot make the file creation properties");
+  const hid_t id = H5Fcreate(temporary.c_str(), H5F_ACC_TRUNC, fcpl.get(), fapl.get());
   if (id < 0) io_error(file, fmt::format("cannot create {}", temporary));
   return Node(file, "/", Id(id, H5Fclose));
 }
@@ -595,79 +603,6 @@ void read_packing_particles(const Node& root, std::uint64_t particle_count, Pack
 
 // ---- Run: series and summary ---------------------------------------------------------------
 
-// One place lists the series and their units, for the writer, the validation and the docs.
-template <class Series, class F>
-void for_each_series(Series& s, F&& f) {
-  f("shear_displacement", "m", "shear displacement δ at the end of the sample interval",
-    s.shear_displacement);
-  f("time", "s", "simulated time at the end of the sample interval", s.time);
-  f("shear_force", "N", "S: x force of the particles on the upper half, resisting positive; interval mean",
-    s.shear_force);
-  f("shear_area", "m^2", "A(δ) = (L − δ) t at the end of the interval", s.shear_area);
-  f("shear_stress", "Pa", "τ_R = S / A; interval mean", s.shear_stress);
-  f("normal_load", "N", "N applied on the lid; interval mean", s.normal_load);
-  f("lid_height", "m", "y of the lid's bottom face centre; interval mean", s.lid_height);
-  f("lid_rotation", "rad", "lid rotation, counter-clockwise; interval mean", s.lid_rotation);
-  f("floor_force", "N", "downward force of the particles on the floor; interval mean", s.floor_force);
-  f("kinetic_energy", "J", "kinetic energy of the particles; interval mean", s.kinetic_energy);
-  f("max_overlap", "m", "largest overlap depth V/A_c in the interval (maximum)", s.max_overlap);
-  f("particle_count", "1", "particles at the end of the interval", s.particle_count);
-  f("breakage_count", "1", "cumulative breakage events at the end of the interval", s.breakage_count);
-}
-
-// Every member of ShearRunSummary as (attribute name, unit, member). A member added to the
-// summary or to the counters must be added here to be stored.
-template <class Summary, class F>
-void for_each_summary_value(Summary& s, F&& f) {
-  f("window", "m", s.window.window);
-  f("sample_count", "1", s.window.sample_count);
-  f("mean_shear_force", "N", s.window.mean_shear_force);
-  f("max_shear_force", "N", s.window.max_shear_force);
-  f("mean_shear_resistance", "Pa", s.window.mean_shear_resistance);
-  f("max_shear_strength", "Pa", s.window.max_shear_strength);
-  f("breakage_events", "1", s.breakage_events);
-  f("breakage_events_before_shearing", "1", s.breakage_events_before_shearing);
-  f("breakage_events_during_shearing", "1", s.breakage_events_during_shearing);
-  f("initial_particles", "1", s.initial_particles);
-  f("final_particles", "1", s.final_particles);
-  f("porosity", "1", s.porosity);
-  f("porosity_consolidated", "1", s.porosity_consolidated);
-  f("lid_height_consolidated", "m", s.lid_height_consolidated);
-  f("dilation", "m", s.dilation);
-  f("time_step", "s", s.time_step);
-  f("critical_time_step", "s", s.critical_time_step);
-  f("release_time", "s", s.release_time);
-  f("consolidation_time", "s", s.consolidation_time);
-  f("shear_start_time", "s", s.shear_start_time);
-  f("steps", "1", s.steps);
-  f("particle_steps", "1", s.particle_steps);
-  f("engine_steps", "1", s.engine.steps);
-  f("engine_particle_steps", "1", s.engine.particle_steps);
-  f("engine_neighbour_rebuilds", "1", s.engine.neighbour_rebuilds);
-  f("engine_pair_tests", "1", s.engine.pair_tests);
-  f("engine_contact_evaluations", "1", s.engine.contact_evaluations);
-  f("engine_lid_updates", "1", s.engine.lid_updates);
-  f("breakage_passes", "1", s.breakage.passes);
-  f("breakage_particle_checks", "1", s.breakage.particle_checks);
-  f("breakage_candidates", "1", s.breakage.candidates);
-  f("breakage_skipped_few_contacts", "1", s.breakage.skipped_few_contacts);
-  f("breakage_skipped_generation", "1", s.breakage.skipped_generation);
-  f("breakage_splits", "1", s.breakage.splits);
-  f("breakage_sliver_planes", "1", s.breakage.sliver_planes);
-  f("breakage_refused_planes", "1", s.breakage.refused_planes);
-  f("breakage_refused_time_step", "1", s.breakage.refused_time_step);
-  f("breakage_refused_failures", "1", s.breakage.refused_failures);
-  f("time_step_reductions", "1", s.breakage.time_step_reductions);
-  f("smallest_time_step", "s", s.breakage.smallest_time_step);
-  f("mass_scaled_fragments", "1", s.breakage.mass_scaled_fragments);
-  f("fragment_added_mass", "kg", s.breakage.added_mass);
-  f("geometry_dimension", "1", s.geometry_dimension);
-  f("lids", "1", s.lids);
-  f("snapshots", "1", s.snapshots);
-  f("snapshot_particles", "1", s.snapshot_particles);
-  f("snapshot_contacts", "1", s.snapshot_contacts);
-}
-
 void put_run_meta(const Node& root, const ShearRunResult& r, const RunMeta& m) {
   const Node meta = create_group(root, "meta");
   put_provenance(meta, kRunFormat);
@@ -680,6 +615,8 @@ void put_run_meta(const Node& root, const ShearRunResult& r, const RunMeta& m) {
   put_attribute(meta, "wall_time", m.wall_time);
   put_attribute(meta, "particle_steps_per_second", m.particle_steps_per_second);
   put_attribute(meta, "threads", std::int32_t{m.threads});
+  put_attribute(meta, "resumed_steps", std::uint64_t{m.resumed_steps});
+  put_attribute(meta, "resumed_from", m.resumed_from);
 }
 
 void put_series(const Node& root, const ShearSeries& series) {
@@ -1006,6 +943,218 @@ void write_run_h5(const std::string& temporary, const std::string& file, const S
 }
 
 }  // namespace
+
+// ---- Checkpoints ---------------------------------------------------------------------------
+
+namespace {
+
+constexpr const char* kCheckpointFormat = "rubble-checkpoint";
+constexpr int kCheckpointVersion = 1;
+constexpr std::size_t kUserBlock = 512;
+constexpr std::string_view kDigestTag = "rubble-checkpoint sha256 ";
+
+void refuse(const std::string& file, const std::string& why) {
+  throw Error(ErrorCode::invalid_input, fmt::format("{}: checkpoint refused: {}", file, why));
+}
+
+// SHA-256 of the bytes after the user block.
+std::string digest_after_userblock(const std::string& file) {
+  std::ifstream in(file, std::ios::binary);
+  if (!in) io_error(file, "cannot open to compute its digest");
+  in.seekg(static_cast<std::streamoff>(kUserBlock));
+  Sha256 sha;
+  std::vector<char> buf(1 << 16);
+  while (in) {
+    in.read(buf.data(), static_cast<std::streamsize>(buf.size()));
+    if (in.gcount() > 0) sha.update(buf.data(), static_cast<std::size_t>(in.gcount()));
+  }
+  return sha.hex_digest();
+}
+
+void fsync_path(const std::string& path, bool directory, const std::string& file) {
+  const int fd = ::open(path.c_str(), directory ? O_RDONLY | O_DIRECTORY : O_RDONLY);
+  if (fd < 0) io_error(file, fmt::format("cannot open {} to flush it", path));
+  const int rc = ::fsync(fd);
+  ::close(fd);
+  if (rc != 0) io_error(file, fmt::format("cannot flush {} to disk", path));
+}
+
+void put_state(const Node& root, const StateArchive& a) {
+  const Node state = create_group(root, "state");
+  for (const auto& [name, r] : a.all_reals()) put_dataset(state, name, r.data, r.width, "", "");
+  for (const auto& [name, v] : a.all_ints()) put_dataset(state, name, v, 0, "", "");
+  for (const auto& [name, text] : a.all_texts()) put_attribute(state, name, text);
+}
+
+herr_t collect_name(hid_t, const char* name, const H5L_info_t*, void* out) {
+  static_cast<std::vector<std::string>*>(out)->emplace_back(name);
+  return 0;
+}
+herr_t collect_attribute(hid_t, const char* name, const H5A_info_t*, void* out) {
+  static_cast<std::vector<std::string>*>(out)->emplace_back(name);
+  return 0;
+}
+
+StateArchive read_state(const Node& root) {
+  const Node state = open_group(root, "state");
+  std::vector<std::string> names, attributes;
+  hsize_t at = 0;
+  if (H5Literate(state.id(), H5_INDEX_NAME, H5_ITER_INC, &at, collect_name, &names) < 0)
+    state.fail("cannot list", "/state");
+  at = 0;
+  if (H5Aiterate2(state.id(), H5_INDEX_NAME, H5_ITER_INC, &at, collect_attribute, &attributes) < 0)
+    state.fail("cannot list the attributes of", "/state");
+  StateArchive a;
+  for (const std::string& name : names) {
+    const std::string path = state.path_of(name);
+    Id dataset = open_dataset(state, name);
+    Id type = checked(H5Dget_type(dataset.get()), H5Tclose, state, "cannot get the type of dataset", path);
+    Id space = checked(H5Dget_space(dataset.get()), H5Sclose, state, "cannot get the dataspace of dataset", path);
+    const int rank = H5Sget_simple_extent_ndims(space.get());
+    hsize_t dims[2] = {0, 0};
+    if (rank < 1 || rank > 2) state.fail(fmt::format("rank {} of dataset", rank), path);
+    H5Sget_simple_extent_dims(space.get(), dims, nullptr);
+    if (H5Tget_class(type.get()) == H5T_FLOAT && rank == 2) {
+      a.put(name, read_dataset<double>(state, name, static_cast<std::size_t>(dims[1])),
+            static_cast<std::size_t>(dims[1]));
+    } else if (H5Tget_class(type.get()) == H5T_INTEGER && rank == 1) {
+      a.put_ints(name, read_dataset<std::int64_t>(state, name, 0));
+    } else {
+      state.fail("an unexpected type or shape of dataset", path);
+    }
+  }
+  for (const std::string& name : attributes) a.put_text(name, read_string_attribute(state, name));
+  return a;
+}
+
+CheckpointHeader read_header(const Node& root, const std::string& digest) {
+  CheckpointHeader h;
+  const Node meta = open_group(root, "meta");
+  if (H5Aexists(meta.id(), "format") <= 0 || read_string_attribute(meta, "format") != kCheckpointFormat)
+    refuse(root.file(), fmt::format("/meta's format is not '{}'", kCheckpointFormat));
+  const int version = read_number_attribute<int>(meta, "checkpoint_version");
+  if (version != kCheckpointVersion)
+    refuse(root.file(), fmt::format("its layout version is {}, this build reads {}", version, kCheckpointVersion));
+  h.meta.engine_version = read_string_attribute(meta, "engine_version");
+  h.meta.git_revision = read_string_attribute(meta, "git_revision");
+  h.meta.parameters_json = read_string_attribute(meta, "parameters");
+  h.meta.host = read_string_attribute(meta, "host");
+  h.meta.created = read_string_attribute(meta, "created");
+  h.meta.wall_time = read_number_attribute<double>(meta, "wall_time");
+  h.meta.digest = digest;
+  h.phase = read_string_attribute(meta, "phase");
+  h.steps = read_number_attribute<std::uint64_t>(meta, "steps");
+  h.time = read_number_attribute<double>(meta, "time");
+  h.shear_displacement = read_number_attribute<double>(meta, "shear_displacement");
+  h.particles = read_number_attribute<std::uint64_t>(meta, "particles");
+  h.breakage_events = read_number_attribute<std::uint64_t>(meta, "breakage_events");
+  return h;
+}
+
+// The digest check before HDF5 sees a byte: a damaged file is refused as damaged, not as
+// whatever HDF5 makes of it.
+std::string check_digest(const std::string& path) {
+  std::error_code ec;
+  if (!fs::exists(path, ec)) throw Error(ErrorCode::io, fmt::format("{}: no such file", path));
+  const auto size = fs::file_size(path, ec);
+  if (ec || size <= kUserBlock) refuse(path, fmt::format("it is {} bytes long: not a checkpoint, or truncated", size));
+  std::string head(kUserBlock, '\0');
+  {
+    std::ifstream in(path, std::ios::binary);
+    in.read(head.data(), static_cast<std::streamsize>(kUserBlock));
+    if (!in) io_error(path, "cannot read its first 512 bytes");
+  }
+  if (head.compare(0, kDigestTag.size(), kDigestTag) != 0)
+    refuse(path, "it does not start with a rubble checkpoint header (not a checkpoint, or damaged)");
+  const std::string stored = head.substr(kDigestTag.size(), 64);
+  // The rest of the user block is a newline and zeros: no byte of the file goes unchecked.
+  const std::size_t end = kDigestTag.size() + 64;
+  if (head[end] != '\n' || head.find_first_not_of('\0', end + 1) != std::string::npos)
+    refuse(path, "its header is damaged (the user block after the digest is not a newline and zeros)");
+  const std::string computed = digest_after_userblock(path);
+  if (stored != computed)
+    refuse(path, fmt::format("its SHA-256 is {} but its header says {}: the file is damaged or truncated", computed,
+                             stored));
+  return computed;
+}
+
+}  // namespace
+
+void write_checkpoint(const std::string& path, const ShearCheckpoint& ck, const CheckpointMeta& meta) {
+  silence_hdf5();
+  const std::string temporary = temporary_name(path);
+  RemoveOnFailure cleanup;
+  cleanup.add(temporary);
+  {
+    Node root = create_file(temporary, path, kUserBlock);
+    {
+      const Node m = create_group(root, "meta");
+      put_attribute(m, "format", std::string(kCheckpointFormat));
+      put_attribute(m, "checkpoint_version", std::int32_t{kCheckpointVersion});
+      put_attribute(m, "engine_version", std::string(engine_version()));
+      put_attribute(m, "git_revision", std::string(git_revision()));
+      put_attribute(m, "parameters", to_canonical_json(ck.params));
+      put_attribute(m, "phase", ck.phase);
+      put_attribute(m, "steps", std::uint64_t{ck.steps});
+      put_attribute(m, "time", ck.time);
+      put_attribute(m, "shear_displacement", ck.shear_displacement);
+      put_attribute(m, "particles", std::uint64_t{ck.particles});
+      put_attribute(m, "breakage_events", std::uint64_t{ck.breakage_events});
+      put_attribute(m, "host", meta.host);
+      put_attribute(m, "created", meta.created);
+      put_attribute(m, "wall_time", meta.wall_time);
+    }
+    put_state(root, ck.state);
+    close_file(root);
+  }
+  {
+    std::string head(kUserBlock, '\0');
+    const std::string line = std::string(kDigestTag) + digest_after_userblock(temporary) + "\n";
+    head.replace(0, line.size(), line);
+    std::fstream out(temporary, std::ios::binary | std::ios::in | std::ios::out);
+    out.write(head.data(), static_cast<std::streamsize>(head.size()));
+    out.close();
+    if (!out) io_error(path, fmt::format("cannot write the header of {}", temporary));
+  }
+  fsync_path(temporary, false, path);
+  move_into_place(temporary, path, path);
+  cleanup.release();
+  const fs::path dir = fs::path(path).parent_path();
+  fsync_path(dir.empty() ? std::string(".") : dir.string(), true, path);
+}
+
+CheckpointHeader read_checkpoint_header(const std::string& path) {
+  silence_hdf5();
+  const std::string digest = check_digest(path);
+  const Node root = open_file(path);
+  return read_header(root, digest);
+}
+
+ShearCheckpoint read_checkpoint(const std::string& path, CheckpointMeta* meta) {
+  silence_hdf5();
+  const std::string digest = check_digest(path);
+  const Node root = open_file(path);
+  const CheckpointHeader h = read_header(root, digest);
+  if (h.meta.engine_version != engine_version() || h.meta.git_revision != git_revision())
+    refuse(path, fmt::format("it was written by rubble {} ({}), this is rubble {} ({}); a run continues bit for bit "
+                             "only on the engine that began it",
+                             h.meta.engine_version, h.meta.git_revision, engine_version(), git_revision()));
+  ShearCheckpoint ck;
+  try {
+    ck.params = shear_run_params_from_json(h.meta.parameters_json);
+  } catch (const Error& e) {
+    refuse(path, fmt::format("its /meta parameters are not valid run parameters: {}", e.what()));
+  }
+  ck.phase = h.phase;
+  ck.steps = h.steps;
+  ck.time = h.time;
+  ck.shear_displacement = h.shear_displacement;
+  ck.particles = h.particles;
+  ck.breakage_events = h.breakage_events;
+  ck.state = read_state(root);
+  if (meta != nullptr) *meta = h.meta;
+  return ck;
+}
 
 // ---- Public API ----------------------------------------------------------------------------
 

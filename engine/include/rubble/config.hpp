@@ -59,5 +59,8 @@ std::string to_canonical_json(const Fidelity& f);
 // Inverses (Error(invalid_input) on a missing or malformed field); x == from_json(to_json(x)).
 PackingParams packing_params_from_json(std::string_view json);
 ShearRunParams shear_run_params_from_json(std::string_view json);
+// "" when the two have the same canonical identity (to_canonical_json), otherwise the first
+// field that differs with both values ("fidelity.time_step: 2e-06 against 1e-06").
+std::string run_difference(const ShearRunParams& a, const ShearRunParams& b);
 
 }  // namespace rubble

@@ -11,7 +11,8 @@
 // Run file:
 //   /meta        attributes: format = "rubble-run", format_version, parameters (canonical JSON of
 //                ShearRunParams), fidelity (canonical JSON), preset, seed, engine_version,
-//                git_revision, host, wall_time (s), particle_steps_per_second, threads, started
+//                git_revision, host, wall_time (s), particle_steps_per_second, threads, started,
+//                resumed_steps, resumed_from
 //   /series/     one dataset per ShearSeries member, each with a `unit` attribute
 //   /breakage/   one dataset per BreakageEvent member (columns), each with a `unit` attribute
 //   /summary     attributes: the window statistics, counts, work counters
@@ -19,6 +20,16 @@
 //                generation, id, mean_stress) with attributes shear_displacement and time
 // and, when there are snapshots, FILE.xdmf beside FILE.h5 (a temporal collection of polygon
 // grids referring to the datasets in the .h5).
+//
+// Checkpoint file:
+//   user block   512 bytes: "rubble-checkpoint sha256 <64 hex digits>\n", zero-padded; the digest
+//                is of every byte after the user block (HDF5 ignores user blocks; h5py reads
+//                the file as it is)
+//   /meta        attributes: format = "rubble-checkpoint", checkpoint_version, engine_version,
+//                git_revision, parameters (canonical JSON of ShearRunParams), phase, steps,
+//                time, shear_displacement, particles, breakage_events, host, created, wall_time
+//   /state/      one dataset per StateArchive column: doubles as rows x width, integers as
+//                int64; texts as attributes of /state
 //
 // Writes go to a temporary name in the same directory and are renamed into place, so a failed
 // run leaves no partial file. Errors throw Error(io) naming the file and the object.
@@ -42,8 +53,12 @@ struct RunMeta {
   std::string host;
   std::string started;              // ISO 8601 UTC
   double wall_time = 0.0;           // s
-  double particle_steps_per_second = 0.0;
+  double particle_steps_per_second = 0.0;  // of this attempt
   int threads = 1;
+  // The resume record: the steps the run began from (0: from the packing) and the SHA-256 of
+  // the checkpoint it resumed ("" when none). wall_time counts every attempt.
+  std::uint64_t resumed_steps = 0;
+  std::string resumed_from;
 };
 // Provenance for RunMeta: the current UTC time as ISO 8601 ("2026-12-14T05:39:45Z") and this
 // machine's host name ("unknown" when it has none).
@@ -76,5 +91,41 @@ struct RunSeries {
   std::uint64_t breakage_events_before_shearing = 0;
 };
 RunSeries read_run_series(const std::string& path);
+
+// ---- Checkpoints ---------------------------------------------------------------------------
+
+struct CheckpointMeta {
+  std::string host;             // where it was written
+  std::string created;          // ISO 8601 UTC
+  double wall_time = 0.0;       // s of computing behind this state, over every attempt
+  // Read back only.
+  std::string engine_version;
+  std::string git_revision;
+  std::string parameters_json;  // as stored (canonical JSON of the run's ShearRunParams)
+  std::string digest;           // SHA-256 (hex) of the file after its user block
+};
+
+// Written to a temporary name beside `path`, flushed to disk (fsync) and renamed into place:
+// `path` holds either the previous checkpoint or the new one, complete, never a part.
+void write_checkpoint(const std::string& path, const ShearCheckpoint& checkpoint, const CheckpointMeta& meta);
+
+// What a checkpoint is, after the checks every reader makes: the digest (a damaged or truncated
+// file), the format and its version. Error(invalid input) naming the file and why; a missing
+// file is Error(io). The state is not decoded (what the server runs on an upload).
+struct CheckpointHeader {
+  CheckpointMeta meta;
+  std::string phase;
+  std::uint64_t steps = 0;
+  double time = 0.0;
+  double shear_displacement = 0.0;
+  std::uint64_t particles = 0;
+  std::uint64_t breakage_events = 0;
+};
+CheckpointHeader read_checkpoint_header(const std::string& path);
+
+// The header's checks, then that this engine wrote it (engine_version and git_revision equal
+// this build's: another engine would not continue bit for bit), then the parameters and the
+// state. Every refusal is Error(invalid input) with the reason.
+ShearCheckpoint read_checkpoint(const std::string& path, CheckpointMeta* meta = nullptr);
 
 }  // namespace rubble

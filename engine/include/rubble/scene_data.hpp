@@ -13,6 +13,7 @@
 #include "rubble/counters.hpp"
 #include "rubble/prism.hpp"
 #include "rubble/scene_params.hpp"
+#include "rubble/state_archive.hpp"
 
 namespace rubble {
 
@@ -137,6 +138,21 @@ struct ShearRunResult {
   std::vector<BreakageEvent<PrismMode>> events;
   std::vector<ParticleSnapshot> snapshots;
   ShearRunSummary summary;
+};
+
+// A checkpoint (docs/hdf5-layout.md, "Checkpoint file"; rubble/shear_box.hpp makes and
+// resumes them, rubble/h5io.hpp stores them).
+// Everything that decides the rest of a run after some step: the world (rubble/world.hpp,
+// save_state), the phase and its loop variables, the series, snapshots and summary so far.
+struct ShearCheckpoint {
+  ShearRunParams params;            // the run's parameters, resolved
+  std::string phase;                // "release", "consolidation" or "shearing"
+  std::uint64_t steps = 0;          // engine steps done
+  double time = 0.0;                // simulated, s
+  double shear_displacement = 0.0;  // δ, m (0 before shearing)
+  std::uint64_t particles = 0;
+  std::uint64_t breakage_events = 0;
+  StateArchive state;               // world.*, run.*, result.* columns
 };
 
 }  // namespace rubble

@@ -57,6 +57,25 @@ Packing make_packing(const PackingParams& params, const ProgressCallback& progre
 ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& params,
                               const ProgressCallback& progress = {});
 
+// ---- checkpoints (docs/hdf5-layout.md, "Checkpoint file") -----------------------------------
+// ShearCheckpoint, everything that decides the rest of a run: rubble/scene_data.hpp.
+struct ShearRunControl {
+  ProgressCallback progress;
+  // Asked after every step with the engine's step count (so keep it cheap); when it returns
+  // true, the run hands a checkpoint of its state after that step to `checkpoint`, which may
+  // throw to stop the run (a signal's last checkpoint). Either empty: no checkpoints.
+  std::function<bool(std::uint64_t steps)> checkpoint_due;
+  std::function<void(const ShearCheckpoint&)> checkpoint;
+};
+ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& params, const ShearRunControl& control);
+
+// Continues the run a checkpoint was taken from. `params` must be that run's (the same
+// canonical identity, rubble/config.hpp run_difference; the thread count may differ): a
+// checkpoint of other parameters is refused (Error(invalid input) naming the first differing
+// field). The result equals the one of the uninterrupted run bit for bit, for any thread count.
+ShearRunResult resume_shear_test(const ShearCheckpoint& checkpoint, const ShearRunParams& params,
+                                 const ShearRunControl& control = {});
+
 // The box as boundaries of a World: shared by packing and shearing so both see the same box.
 struct ShearBoxWalls {
   std::uint32_t floor = 0, lower_left = 0, lower_right = 0, lower_flange = 0;

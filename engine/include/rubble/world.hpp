@@ -38,6 +38,8 @@
 
 namespace rubble {
 
+class StateArchive;  // rubble/state_archive.hpp
+
 inline constexpr std::uint32_t kBoundaryBit = 0x80000000u;
 
 enum class BoundaryKind : std::uint8_t { fixed, driven, lid };
@@ -189,6 +191,16 @@ class World {
   const std::vector<ContactPair<Mode>>& pairs() const noexcept { return pairs_; }
 
   void set_particle_velocity(std::uint32_t i, const Vec& v, AngularVelocity w = {});
+
+  // --- checkpoints (engine/src/world_state.cpp) ---------------------------------------------
+  // Every member that decides the rest of a run, exactly, as world.* columns: time, counters,
+  // particles (shapes, poses, velocities, forces of the last step, masses, ids, generations,
+  // neighbour-list reference poses), boundaries and the lid, the contact pairs with their
+  // history, the breakage record. Breakage parameters and the fragment rule are the caller's
+  // (they come from the run's parameters). load_state needs an empty world built with the
+  // run's engine parameters; the thread count is the new world's own.
+  void save_state(StateArchive& archive) const;
+  void load_state(const StateArchive& archive);
 
   // --- diagnostics ----------------------------------------------------------------------------
   double kinetic_energy() const;           // J, particles (translation and rotation)
