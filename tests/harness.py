@@ -161,3 +161,48 @@ def main(flags=None, setup=None, fixture=None, keep_failed=False, skip_code=None
     if not result.wasSuccessful():
         sys.exit(1)
     sys.exit(skip_code if result.skipped and skip_code is not None else 0)
+
+
+# /meta attributes of a run file that describe the attempt, not the result (docs/hdf5-layout.md).
+ATTEMPT_META = frozenset({"wall_time", "host", "started", "particle_steps_per_second", "threads", "resumed_steps",
+                          "resumed_from"})
+
+
+def run_file_differences(a_path, b_path, ignore_meta=ATTEMPT_META):
+    """Every dataset and attribute that differs between two HDF5 files, compared as stored (the
+    bytes of numbers, so that 0.0 and -0.0 or two NaNs of other payloads differ); /meta's
+    attributes named in `ignore_meta` excepted. Needs h5py (Debian's /usr/bin/python3)."""
+    import h5py
+    import numpy as np
+    out = []
+
+    def same(x, y):
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype.kind in "OSU" or y.dtype.kind in "OSU":
+            return x.shape == y.shape and bool(np.all(x == y))
+        return x.shape == y.shape and x.dtype == y.dtype and x.tobytes() == y.tobytes()
+
+    def attributes(g, h, path, ignore=()):
+        for k in sorted(set(g.attrs) | set(h.attrs)):
+            if k in ignore:
+                continue
+            if k not in g.attrs or k not in h.attrs:
+                out.append(f"{path}@{k} only in one file")
+            elif not same(g.attrs[k], h.attrs[k]):
+                out.append(f"{path}@{k}: {g.attrs[k]!r} vs {h.attrs[k]!r}")
+
+    def walk(g, h, path):
+        attributes(g, h, path or "/", ignore_meta if path == "/meta" else ())
+        for k in sorted(set(g) | set(h)):
+            if k not in g or k not in h:
+                out.append(f"{path}/{k} only in one file")
+            elif isinstance(g[k], h5py.Group):
+                walk(g[k], h[k], f"{path}/{k}")
+            else:
+                if not same(g[k][()], h[k][()]):
+                    out.append(f"{path}/{k} differs")
+                attributes(g[k], h[k], f"{path}/{k}")
+
+    with h5py.File(a_path, "r") as a, h5py.File(b_path, "r") as b:
+        walk(a, b, "")
+    return out

@@ -31,6 +31,12 @@ std::string split_cell(const v1::RunResult& x, bool before) {
   return fmt::format("{}", before ? x.breakage_events_before_shearing() : x.breakage_events_during_shearing());
 }
 
+// The latest checkpoint of an unfinished run: "δ 0.0123 m, step 46738".
+std::string checkpoint_cell(const v1::Run& r) {
+  if (!r.has_checkpoint()) return "-";
+  return fmt::format("δ {:.4f} m, step {}", r.checkpoint().shear_displacement(), r.checkpoint().steps());
+}
+
 std::vector<std::string> table_row(const v1::Run& r) {
   const v1::WindowStatistics& w = r.result().window();
   const bool shear = r.kind() == v1::JOB_KIND_SHEAR && has_result(r);
@@ -47,14 +53,17 @@ std::vector<std::string> table_row(const v1::Run& r) {
           shear ? fmt::format("{}", r.result().breakage_events()) : "-",
           shear && !split_cell(r.result(), true).empty() ? split_cell(r.result(), true) : "-",
           shear && !split_cell(r.result(), false).empty() ? split_cell(r.result(), false) : "-",
-          has_result(r) ? fmt::format("{:.1f}", r.result().wall_time()) : "-"};
+          has_result(r) ? fmt::format("{:.1f}", r.result().wall_time()) : "-",
+          checkpoint_cell(r),
+          r.resumed_steps() > 0 || r.lost_steps() > 0 ? fmt::format("{} / {}", r.resumed_steps(), r.lost_steps()) : "-"};
 }
 
 const std::vector<std::string> kCsvHeader = {
     "run_id", "campaign_id", "configuration", "group", "kind", "packing_seed", "packing_id", "state", "attempts",
     "max_attempts", "mean_shear_force", "max_shear_force", "mean_shear_resistance", "max_shear_strength",
     "breakage_events", "breakage_events_before_shearing", "breakage_events_during_shearing", "initial_particles", "final_particles", "porosity", "porosity_consolidated", "dilation",
-    "wall_time", "preset", "worker", "error"};
+    "wall_time", "preset", "worker", "error", "checkpoint_steps", "checkpoint_shear_displacement", "resumed_steps",
+    "lost_steps"};
 
 std::vector<std::string> csv_row(const v1::Run& r) {
   const v1::RunResult& x = r.result();
@@ -66,7 +75,10 @@ std::vector<std::string> csv_row(const v1::Run& r) {
           fmt::format("{}", x.breakage_events()), split_cell(x, true), split_cell(x, false),
           fmt::format("{}", x.initial_particles()),
           fmt::format("{}", x.final_particles()), exact(x.porosity()), exact(x.porosity_consolidated()),
-          exact(x.dilation()), exact(x.wall_time()), x.preset(), x.worker(), r.error()};
+          exact(x.dilation()), exact(x.wall_time()), x.preset(), x.worker(), r.error(),
+          r.has_checkpoint() ? fmt::format("{}", r.checkpoint().steps()) : "",
+          r.has_checkpoint() ? exact(r.checkpoint().shear_displacement()) : "", fmt::format("{}", r.resumed_steps()),
+          fmt::format("{}", r.lost_steps())};
 }
 
 }  // namespace
@@ -105,8 +117,8 @@ int runs_command(Session& s, const RunsQuery& q) {
       break;
     case Format::table: {
       Table t({"run", "configuration", "seed", "state", "attempts", "S̄ (N)", "Sᵐ (N)", "τ̄_R (Pa)", "τ_Rᵐ (Pa)",
-               "breakage", "events before", "events during", "wall (s)"},
-              {false, false, true, false, true, true, true, true, true, true, true, true, true});
+               "breakage", "events before", "events during", "wall (s)", "checkpoint", "resumed / lost steps"},
+              {false, false, true, false, true, true, true, true, true, true, true, true, true, false, true});
       for (const auto& r : runs) t.add(table_row(r));
       t.print();
       fmt::print(stderr, "{} of {} runs\n", runs.size(), total);

@@ -42,6 +42,9 @@ void print_campaign(const v1::Campaign& c, const std::optional<v1::CampaignProgr
   row("shear runs", c.shear_runs());
   row("packings", c.packings());
   t.print();
+  // Checkpoints (docs/service.md, "Checkpoints"): what interruptions cost.
+  fmt::print("  work lost to interruptions: {} steps computed twice; {} steps resumed from checkpoints\n",
+             c.lost_steps(), c.resumed_steps());
   if (progress) fmt::print("  {}\n", rate_line(*progress));
 }
 

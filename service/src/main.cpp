@@ -399,6 +399,7 @@ int serve(const Settings& s, const Checked& c, const sigset_t& signals) {
   bool stop = false;
   std::thread sweeper([&] {
     std::unique_lock lock(m);
+    int sweeps = 0;  // finished runs' checkpoint files are collected every 30 s
     while (!stop) {
       cv.wait_for(lock, std::chrono::seconds(1));
       if (stop) break;
@@ -407,6 +408,11 @@ int serve(const Settings& s, const Checked& c, const sigset_t& signals) {
         store.sweep_expired();
       } catch (const std::exception& e) {
         spdlog::error("lease sweep failed: {}", e.what());
+      }
+      try {
+        if (++sweeps % 30 == 0) store.collect_checkpoint_files();
+      } catch (const std::exception& e) {
+        spdlog::error("collecting checkpoint files failed: {}", e.what());
       }
       lock.lock();
     }

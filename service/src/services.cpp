@@ -19,6 +19,7 @@
 #include "result_check.hpp"
 #include "run_states.hpp"
 #include "db.hpp"
+#include "rubble/h5io.hpp"
 #include "rubble/sha256.hpp"
 #include "status.hpp"
 
@@ -363,6 +364,12 @@ Status WorkerServiceImpl::Heartbeat(grpc::ServerContext* ctx, const v1::Heartbea
     require_id(req->run_id(), "run_id");
     require_id(req->lease_id(), "lease_id");
     if (req->has_progress()) check_progress(req->progress());
+    if (!req->checkpoint_refused().empty()) {
+      check_name("checkpoint_refused", req->checkpoint_refused(), kMaxWorkerError, true);
+      c_.store.refuse_checkpoint(req->run_id(), req->lease_id(), req->checkpoint_refused());
+      spdlog::warn("run {}: the worker did not resume its checkpoint: {}", req->run_id(),
+                   quote(req->checkpoint_refused(), 200));
+    }
     HeartbeatOutcome o = c_.store.heartbeat(req->run_id(), req->lease_id(), req->has_progress() ? &req->progress() : nullptr);
     set_timestamp(resp->mutable_expires(), o.expires_ms);
     resp->set_cancel_requested(o.cancel_requested);
@@ -422,6 +429,93 @@ UploadsInProgress uploads_in_progress;
                                  run_id, why));
 }
 
+// An upload being received into a temporary file of `dir` (created exclusively); removed when
+// this goes out of scope unless released. Complete and UploadCheckpoint share it.
+class UploadFile {
+ public:
+  UploadFile(const fs::path& dir, const std::string& run_id) : run_id_(run_id) {
+    static std::atomic<std::uint64_t> counter{0};
+    path_ = dir / fmt::format("{}.{}.{}.tmp", run_id, now_ms(), counter.fetch_add(1));
+    fd_ = ::open(path_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+    if (fd_ < 0) {
+      const int err = errno;
+      path_.clear();
+      cannot_store(run_id, fmt::format("cannot create a file in {}: {}", dir.string(), std::strerror(err)));
+    }
+  }
+  UploadFile(const UploadFile&) = delete;
+  UploadFile& operator=(const UploadFile&) = delete;
+  ~UploadFile() {
+    if (fd_ >= 0) ::close(fd_);
+    std::error_code ec;
+    if (!path_.empty()) fs::remove(path_, ec);
+  }
+  const fs::path& path() const { return path_; }
+  void release() { path_.clear(); }
+
+  // Reads the chunks after the header until the stream ends: each at most the chunk limit, no
+  // more than `declared` bytes in all; a long upload keeps its lease alive.
+  template <class Request>
+  void receive(grpc::ServerContext* ctx, grpc::ServerReader<Request>* reader, ServiceContext& c,
+               const std::string& run_id, const std::string& lease_id, std::uint64_t declared, const char* size_field,
+               StreamSlots::Slot& slot) {
+    const auto extend_every = std::chrono::milliseconds(std::max(1000, c.store.options().lease_seconds * 1000 / 3));
+    auto last_extend = std::chrono::steady_clock::now();
+    Request msg;
+    while (reader->Read(&msg)) {
+      slot.touch();
+      if (msg.part_case() != Request::kChunk) invalid("a second header in the upload stream: after the header, only chunks");
+      const std::string& data = msg.chunk();
+      if (data.size() > c.max_chunk_bytes)
+        invalid(fmt::format("a chunk of {} bytes is more than the limit of {} bytes", data.size(), c.max_chunk_bytes));
+      if (received_ + data.size() > declared)
+        invalid(fmt::format("more bytes than {} = {} (received {} so far)", size_field, declared, received_ + data.size()));
+      std::size_t done = 0;
+      while (done < data.size()) {
+        const ssize_t n = ::write(fd_, data.data() + done, data.size() - done);
+        if (n < 0 && errno == EINTR) continue;
+        if (n < 0) cannot_store(run_id_, fmt::format("writing the upload failed: {}", std::strerror(errno)));
+        done += static_cast<std::size_t>(n);
+      }
+      hash_.update(data.data(), data.size());
+      received_ += data.size();
+      if (std::chrono::steady_clock::now() - last_extend > extend_every) {
+        c.store.heartbeat(run_id, lease_id, nullptr);
+        last_extend = std::chrono::steady_clock::now();
+      }
+    }
+    if (ctx->IsCancelled()) throw ServiceError(StatusCode::CANCELLED, "the upload was cancelled (by the worker, or idle for too long)");
+  }
+
+  // The bytes are all there and the declared ones; then durable (fsync) and closed.
+  void finish(std::uint64_t declared, const std::string& declared_sha, const char* size_field, const char* sha_field) {
+    if (received_ != declared)
+      invalid(fmt::format("received {} bytes but {} = {}; nothing stored", received_, size_field, declared));
+    const std::string actual = hash_.hex_digest();
+    if (actual != declared_sha)
+      throw ServiceError(StatusCode::DATA_LOSS, fmt::format("the uploaded bytes have sha256 {} but {} = {}; nothing stored",
+                                                            actual, sha_field, declared_sha));
+    if (::fsync(fd_) != 0) cannot_store(run_id_, fmt::format("fsync of the upload failed: {}", std::strerror(errno)));
+    ::close(fd_);
+    fd_ = -1;
+  }
+
+ private:
+  std::string run_id_;
+  fs::path path_;
+  int fd_ = -1;
+  Sha256 hash_;
+  std::uint64_t received_ = 0;
+};
+
+// A hex SHA-256 from a client, in lower case; INVALID_ARGUMENT naming `field` otherwise.
+std::string checked_sha256(std::string sha, const char* field) {
+  for (char& ch : sha)
+    if (ch >= 'A' && ch <= 'F') ch = static_cast<char>(ch - 'A' + 'a');
+  if (sha.size() != 64 || !is_hex_id(sha)) invalid(fmt::format("{} = '{}' is not 64 hex digits", field, quote(sha)));
+  return sha;
+}
+
 }  // namespace
 
 Status WorkerServiceImpl::Complete(grpc::ServerContext* ctx, grpc::ServerReader<v1::CompleteRequest>* reader,
@@ -441,11 +535,7 @@ Status WorkerServiceImpl::Complete(grpc::ServerContext* ctx, grpc::ServerReader<
     if (!is_hex_id(header.run_id())) invalid("header.run_id is not a run id");
     if (!is_hex_id(header.lease_id())) invalid("header.lease_id is not a lease id");
     v1::RunResult result = header.result();
-    std::string declared_sha = result.artifact_sha256();
-    for (char& ch : declared_sha)
-      if (ch >= 'A' && ch <= 'F') ch = static_cast<char>(ch - 'A' + 'a');
-    if (declared_sha.size() != 64 || !is_hex_id(declared_sha))
-      invalid(fmt::format("header.result.artifact_sha256 = '{}' is not 64 hex digits", quote(result.artifact_sha256())));
+    const std::string declared_sha = checked_sha256(result.artifact_sha256(), "header.result.artifact_sha256");
     result.set_artifact_sha256(declared_sha);
     const std::uint64_t declared_size = result.artifact_size();
     if (declared_size > c_.max_upload_bytes)
@@ -465,66 +555,17 @@ Status WorkerServiceImpl::Complete(grpc::ServerContext* ctx, grpc::ServerReader<
     check_result(result, holder.kind);
     check_result_fields(result, holder.kind, holder.worker);
 
-    static std::atomic<std::uint64_t> upload_counter{0};
-    const fs::path tmp = c_.store.artifacts_dir() / fmt::format("{}.{}.{}.tmp", header.run_id(), now_ms(),
-                                                                upload_counter.fetch_add(1));
-    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-    if (fd < 0) cannot_store(header.run_id(), fmt::format("cannot create {}: {}", tmp.filename().string(), std::strerror(errno)));
-    // Removes what this call created, and only that.
-    struct Cleanup {
-      int fd;
-      fs::path path;
-      ~Cleanup() {
-        if (fd >= 0) ::close(fd);
-        std::error_code ec;
-        if (!path.empty()) fs::remove(path, ec);
-      }
-    } cleanup{fd, tmp};
-
-    Sha256 hash;
-    std::uint64_t received = 0;
-    const auto extend_every = std::chrono::milliseconds(std::max(1000, c_.store.options().lease_seconds * 1000 / 3));
-    auto last_extend = std::chrono::steady_clock::now();
-    while (reader->Read(&msg)) {
-      slot.touch();
-      if (msg.part_case() != v1::CompleteRequest::kChunk) invalid("a second header in the Complete stream: after the header, only chunks");
-      const std::string& data = msg.chunk();
-      if (data.size() > c_.max_chunk_bytes)
-        invalid(fmt::format("a chunk of {} bytes is more than the limit of {} bytes", data.size(), c_.max_chunk_bytes));
-      if (received + data.size() > declared_size)
-        invalid(fmt::format("more bytes than header.result.artifact_size = {} (received {} so far)", declared_size,
-                            received + data.size()));
-      std::size_t done = 0;
-      while (done < data.size()) {
-        const ssize_t n = ::write(fd, data.data() + done, data.size() - done);
-        if (n < 0 && errno == EINTR) continue;
-        if (n < 0) cannot_store(header.run_id(), fmt::format("writing the upload failed: {}", std::strerror(errno)));
-        done += static_cast<std::size_t>(n);
-      }
-      hash.update(data.data(), data.size());
-      received += data.size();
-      // A long upload keeps its lease alive.
-      if (std::chrono::steady_clock::now() - last_extend > extend_every) {
-        c_.store.heartbeat(header.run_id(), header.lease_id(), nullptr);
-        last_extend = std::chrono::steady_clock::now();
-      }
-    }
-    if (ctx->IsCancelled()) throw ServiceError(StatusCode::CANCELLED, "the upload was cancelled (by the worker, or idle for too long)");
-    if (received != declared_size)
-      invalid(fmt::format("received {} bytes but header.result.artifact_size = {}; nothing stored", received, declared_size));
-    const std::string actual = hash.hex_digest();
-    if (actual != declared_sha)
-      throw ServiceError(StatusCode::DATA_LOSS,
-                         fmt::format("the uploaded bytes have sha256 {} but header.result.artifact_sha256 = {}; nothing stored",
-                                     actual, declared_sha));
-    if (::fsync(fd) != 0) cannot_store(header.run_id(), fmt::format("fsync of the upload failed: {}", std::strerror(errno)));
-    ::close(cleanup.fd);
-    cleanup.fd = -1;
+    UploadFile upload(c_.store.artifacts_dir(), header.run_id());
+    upload.receive(ctx, reader, c_, header.run_id(), header.lease_id(), declared_size, "header.result.artifact_size",
+                   slot);
+    upload.finish(declared_size, declared_sha, "header.result.artifact_size", "header.result.artifact_sha256");
+    const fs::path tmp = upload.path();
+    const std::uint64_t received = declared_size;
     check_artifact(tmp, holder.kind, header.run_id(), holder.parameters_json, result);
     // store_upload links the file under a name of its own (never replacing one) and removes
     // tmp; complete() records it or, failing, removes that file and only that.
     const fs::path stored = c_.store.store_upload(tmp, header.run_id(), header.lease_id());
-    cleanup.path.clear();
+    upload.release();
     bool stored_now = false;
     try {
       stored_now = c_.store.complete(header.run_id(), header.lease_id(), result, stored);
@@ -559,6 +600,70 @@ Status WorkerServiceImpl::Release(grpc::ServerContext* ctx, const v1::ReleaseReq
     require_id(req->lease_id(), "lease_id");
     const v1::RunState s = c_.store.release(req->run_id(), req->lease_id());
     spdlog::info("run {} released: now {}", req->run_id(), state_name(s));
+  });
+}
+
+Status WorkerServiceImpl::UploadCheckpoint(grpc::ServerContext* ctx, grpc::ServerReader<v1::UploadCheckpointRequest>* reader,
+                                           v1::UploadCheckpointResponse* resp) {
+  return guarded(c_, ctx, Role::worker, "WorkerService", "UploadCheckpoint", [&] {
+    StreamSlots::Slot slot = c_.streams.acquire(ctx, "WorkerService/UploadCheckpoint");
+    v1::UploadCheckpointRequest msg;
+    if (!reader->Read(&msg)) {
+      if (ctx->IsCancelled()) throw ServiceError(StatusCode::CANCELLED, "the upload was cancelled before its header");
+      invalid("empty UploadCheckpoint stream: the first message must be the header");
+    }
+    slot.touch();
+    if (msg.part_case() != v1::UploadCheckpointRequest::kHeader) invalid("the first UploadCheckpoint message must be the header");
+    const v1::CheckpointHeader header = msg.header();
+    require_id(header.run_id(), "header.run_id");
+    require_id(header.lease_id(), "header.lease_id");
+    if (!is_hex_id(header.run_id())) invalid("header.run_id is not a run id");
+    if (!is_hex_id(header.lease_id())) invalid("header.lease_id is not a lease id");
+    const std::string declared_sha = checked_sha256(header.sha256(), "header.sha256");
+    if (header.size() > c_.max_upload_bytes)
+      throw ServiceError(StatusCode::RESOURCE_EXHAUSTED,
+                         fmt::format("header.size = {} bytes is more than the upload limit of {} bytes", header.size(),
+                                     c_.max_upload_bytes));
+    // The same claim as Complete's: one upload per lease at a time (a checkpoint racing the
+    // result of the same lease would only be dropped by the run's end anyway).
+    const auto claim = uploads_in_progress.claim(header.run_id(), header.lease_id());
+    const Store::LeaseHolder holder = c_.store.check_lease(header.run_id(), header.lease_id());
+    if (holder.kind != v1::JOB_KIND_SHEAR) invalid(fmt::format("run {} is a packing: packings have no checkpoints", header.run_id()));
+
+    UploadFile upload(c_.store.checkpoints_dir(), header.run_id());
+    upload.receive(ctx, reader, c_, header.run_id(), header.lease_id(), header.size(), "header.size", slot);
+    upload.finish(header.size(), declared_sha, "header.size", "header.sha256");
+    // A checkpoint of this run: its own digest and layout check, and the run's parameters.
+    CheckpointHeader h;
+    try {
+      h = read_checkpoint_header(upload.path().string());
+    } catch (const Error& e) {
+      invalid(fmt::format("the uploaded checkpoint of run {} is not a valid checkpoint ({}); the previous one is kept",
+                          header.run_id(), e.what()));
+    }
+    if (h.meta.parameters_json != holder.parameters_json)
+      invalid(fmt::format("the uploaded checkpoint is of another run (its parameters are not those of run {}); the "
+                          "previous one is kept",
+                          header.run_id()));
+    const v1::RunCheckpoint stored = c_.store.store_checkpoint(
+        header.run_id(), header.lease_id(), upload.path(),
+        Store::CheckpointRecord{.size = header.size(), .sha256 = declared_sha, .steps = h.steps,
+                                .shear_displacement = h.shear_displacement, .phase = h.phase});
+    upload.release();  // store_checkpoint moved it into place (or removed it)
+    *resp->mutable_checkpoint() = stored;
+    spdlog::info("run {}: checkpoint stored (step {}, {}, δ = {:.4f} m, {} bytes)", header.run_id(), h.steps, h.phase,
+                 h.shear_displacement, header.size());
+  });
+}
+
+Status WorkerServiceImpl::DownloadCheckpoint(grpc::ServerContext* ctx, const v1::DownloadCheckpointRequest* req,
+                                             grpc::ServerWriter<v1::ArtifactChunk>* writer) {
+  return guarded(c_, ctx, Role::worker, "WorkerService", "DownloadCheckpoint", [&] {
+    require_id(req->lease_id(), "lease_id");
+    require_id(req->run_id(), "run_id");
+    const ArtifactInfo a = c_.store.checkpoint_for_lease(req->run_id(), req->lease_id());
+    StreamSlots::Slot slot = c_.streams.acquire(ctx, "WorkerService/DownloadCheckpoint");
+    stream_file(a, ctx, writer, c_.max_chunk_bytes, slot);
   });
 }
 

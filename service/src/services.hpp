@@ -66,6 +66,10 @@ class WorkerServiceImpl final : public v1::WorkerService::Service {
   grpc::Status Complete(grpc::ServerContext*, grpc::ServerReader<v1::CompleteRequest>*, v1::CompleteResponse*) override;
   grpc::Status Fail(grpc::ServerContext*, const v1::FailRequest*, v1::FailResponse*) override;
   grpc::Status Release(grpc::ServerContext*, const v1::ReleaseRequest*, v1::ReleaseResponse*) override;
+  grpc::Status UploadCheckpoint(grpc::ServerContext*, grpc::ServerReader<v1::UploadCheckpointRequest>*,
+                                v1::UploadCheckpointResponse*) override;
+  grpc::Status DownloadCheckpoint(grpc::ServerContext*, const v1::DownloadCheckpointRequest*,
+                                  grpc::ServerWriter<v1::ArtifactChunk>*) override;
 
  private:
   ServiceContext& c_;

@@ -12,6 +12,7 @@
 #include <random>
 #include <stdexcept>
 #include <system_error>
+#include <optional>
 #include <unordered_set>
 
 #include <fmt/format.h>
@@ -63,7 +64,11 @@ constexpr int kShear = v1::JOB_KIND_SHEAR;
 #define SQL_WAITING "1"
 #define SQL_QUEUED "2"
 #define SQL_RUNNING "3"
+#define SQL_SUCCEEDED "4"
+#define SQL_FAILED "5"
+#define SQL_CANCELLED "6"
 static_assert(kWaiting == 1 && kQueued == 2 && kRunning == 3);
+static_assert(kSucceeded == 4 && kFailed == 5 && kCancelled == 6);
 
 constexpr std::size_t kMaxErrorLength = 8000;
 
@@ -202,11 +207,35 @@ CREATE TABLE IF NOT EXISTS run_events(
 CREATE INDEX IF NOT EXISTS run_events_run ON run_events(run_id, seq);
 )sql";
 
+// Schema v4: checkpoints (store.hpp, "checkpoints"), and per run the step the latest attempt
+// resumed from and the steps computed twice over all attempts. The trigger drops a run's
+// checkpoint row in the transaction that finishes the run.
+constexpr const char* kSchemaV4 = R"sql(
+CREATE TABLE IF NOT EXISTS checkpoints(
+  run_id             TEXT PRIMARY KEY REFERENCES runs(id),
+  path               TEXT NOT NULL,
+  size               INTEGER NOT NULL,
+  sha256             TEXT NOT NULL,
+  steps              INTEGER NOT NULL,
+  shear_displacement REAL NOT NULL,
+  phase              TEXT NOT NULL,
+  lease_id           TEXT NOT NULL,
+  stored             INTEGER NOT NULL
+);
+CREATE TRIGGER IF NOT EXISTS checkpoints_of_finished_runs AFTER UPDATE OF state ON runs
+  WHEN NEW.state IN ()sql" SQL_SUCCEEDED ", " SQL_FAILED ", " SQL_CANCELLED R"sql() BEGIN
+  DELETE FROM checkpoints WHERE run_id = NEW.id;
+END;
+)sql";
+
 // The columns run_from_row reads, in order (0..14).
 #define RUN_COLUMNS                                                                                  \
   "r.id, r.kind, r.parameters_json, r.packing_seed, r.packing_id, r.priority, r.state, r.attempts, " \
-  "r.max_attempts, r.progress_pb, r.error, r.result_pb, r.created, r.started, r.finished"
-constexpr int kRunColumns = 15;
+  "r.max_attempts, r.progress_pb, r.error, r.result_pb, r.created, r.started, r.finished, r.resumed_steps, "   \
+  "r.lost_steps, ck.steps, ck.shear_displacement, ck.phase, ck.size, ck.sha256, ck.stored"
+// The join RUN_COLUMNS needs: FROM runs r RUN_CHECKPOINT_JOIN ...
+#define RUN_CHECKPOINT_JOIN " LEFT JOIN checkpoints ck ON ck.run_id = r.id "
+constexpr int kRunColumns = 23;
 
 void run_from_row(const Query& q, v1::Run* r) {
   r->set_id(q.text(0));
@@ -224,6 +253,17 @@ void run_from_row(const Query& q, v1::Run* r) {
   set_timestamp(r->mutable_created(), q.i64(12));
   if (!q.is_null(13)) set_timestamp(r->mutable_started(), q.i64(13));
   if (!q.is_null(14)) set_timestamp(r->mutable_finished(), q.i64(14));
+  r->set_resumed_steps(static_cast<std::uint64_t>(q.i64(15)));
+  r->set_lost_steps(static_cast<std::uint64_t>(q.i64(16)));
+  if (!q.is_null(17)) {
+    v1::RunCheckpoint* c = r->mutable_checkpoint();
+    c->set_steps(static_cast<std::uint64_t>(q.i64(17)));
+    c->set_shear_displacement(q.f64(18));
+    c->set_phase(q.text(19));
+    c->set_size(static_cast<std::uint64_t>(q.i64(20)));
+    c->set_sha256(q.text(21));
+    set_timestamp(c->mutable_stored(), q.i64(22));
+  }
 }
 
 // Opaque page tokens: hex of "<tag>:<sort key>".
@@ -459,6 +499,9 @@ Store::Store(const StoreOptions& options) : options_(options) {
   db_->exec("PRAGMA journal_size_limit = 67108864");  // the WAL file is cut back to 64 MB on restart
   migrate();
   reconcile();
+  fs::create_directories(checkpoints_dir(), ec);
+  if (const int n = collect_checkpoint_files(std::chrono::seconds(0)); n > 0)
+    spdlog::info("removed {} checkpoint files that no unfinished run names (uploads cut short, runs finished)", n);
   // The readers' connection, opened after the migration so it sees the current schema.
   const std::string db_path = (options_.data_dir / "rubble.sqlite3").string();
   rdb_ = std::make_unique<Db>(db_path, /*read_only=*/true);
@@ -513,6 +556,7 @@ Store::~Store() {
 //           where the file has them (fill_breakage_split)
 //   2 -> 3  runs.completed_lease, campaigns.complete, campaign_counts built from the existing
 //           links and kept by triggers, run_events (kSchemaV3)
+//   3 -> 4  checkpoints, runs.resumed_steps and runs.lost_steps (kSchemaV4)
 void Store::migrate() {
   const std::int64_t version = db_->pragma_int("user_version");
   if (version > kSchemaVersion) {
@@ -539,6 +583,17 @@ void Store::migrate() {
         if (!has_column("campaigns", "complete"))
           db_->exec("ALTER TABLE campaigns ADD COLUMN complete INTEGER NOT NULL DEFAULT 1");
         db_->exec(kSchemaV3);
+        break;
+      }
+      case 3: {
+        const auto has_column = [&](const char* table, const char* column) {
+          auto q = db_->query("SELECT 1 FROM pragma_table_info(?1) WHERE name = ?2", table, column);
+          return q.step();
+        };
+        if (!has_column("runs", "resumed_steps"))
+          db_->exec("ALTER TABLE runs ADD COLUMN resumed_steps INTEGER NOT NULL DEFAULT 0");
+        if (!has_column("runs", "lost_steps")) db_->exec("ALTER TABLE runs ADD COLUMN lost_steps INTEGER NOT NULL DEFAULT 0");
+        db_->exec(kSchemaV4);
         break;
       }
       default:
@@ -708,6 +763,16 @@ v1::Campaign Store::campaign_locked(Db& db, const std::string& id) {
   set_timestamp(c.mutable_created(), created);
   std::int64_t last_finished = created;
   bool active = false;
+  {
+    auto w = db.query(
+        "SELECT COALESCE(SUM(r.lost_steps), 0), COALESCE(SUM(r.resumed_steps), 0) FROM campaign_runs cr "
+        "JOIN runs r ON r.id = cr.run_id WHERE cr.campaign_id = ?1",
+        id);
+    if (w.step()) {
+      c.set_lost_steps(static_cast<std::uint64_t>(w.i64(0)));
+      c.set_resumed_steps(static_cast<std::uint64_t>(w.i64(1)));
+    }
+  }
   auto q = db.query("SELECT kind, state, n, max_finished FROM campaign_counts WHERE campaign_id = ?1 AND n > 0", id);
   while (q.step()) {
     v1::RunCounts* counts = q.i32(0) == kPacking ? c.mutable_packings() : c.mutable_shear_runs();
@@ -1146,7 +1211,7 @@ std::vector<AnalysisConfiguration> Store::analysis_input(const std::string& camp
 v1::Run Store::run_locked(Db& db, const std::string& id, bool history) {
   auto q = db.query(
       "SELECT " RUN_COLUMNS ", COALESCE(cr.campaign_id, ''), COALESCE(cr.configuration, ''), "
-      "COALESCE(cr.grp, '') FROM runs r LEFT JOIN campaign_runs cr ON cr.link = "
+      "COALESCE(cr.grp, '') FROM runs r" RUN_CHECKPOINT_JOIN "LEFT JOIN campaign_runs cr ON cr.link = "
       "(SELECT MIN(link) FROM campaign_runs WHERE run_id = r.id) WHERE r.id = ?1",
       id);
   if (!q.step()) throw ServiceError(StatusCode::NOT_FOUND, fmt::format("no run with id '{:.80}'", id));
@@ -1218,7 +1283,7 @@ RunPage Store::list_runs(const RunFilter& f) {
     }
     auto q = db.query(
         "SELECT " RUN_COLUMNS ", cr.campaign_id, cr.configuration, cr.grp, cr.link FROM campaign_runs cr "
-        "JOIN runs r ON r.id = cr.run_id WHERE cr.campaign_id = ?1 AND cr.link > ?2 "
+        "JOIN runs r ON r.id = cr.run_id" RUN_CHECKPOINT_JOIN "WHERE cr.campaign_id = ?1 AND cr.link > ?2 "
         "AND (?3 = 0 OR r.state = ?3) AND (?4 = 0 OR r.kind = ?4) AND (?5 = '' OR cr.configuration = ?5) "
         "ORDER BY cr.link LIMIT ?6",
         f.campaign_id, after, static_cast<int>(f.state), static_cast<int>(f.kind), f.configuration, limit);
@@ -1234,7 +1299,7 @@ RunPage Store::list_runs(const RunFilter& f) {
   }
   auto q = db.query(
       "SELECT " RUN_COLUMNS ", COALESCE(cr.campaign_id, ''), COALESCE(cr.configuration, ''), "
-      "COALESCE(cr.grp, ''), r.seq FROM runs r LEFT JOIN campaign_runs cr ON cr.link = "
+      "COALESCE(cr.grp, ''), r.seq FROM runs r" RUN_CHECKPOINT_JOIN "LEFT JOIN campaign_runs cr ON cr.link = "
       "(SELECT MIN(link) FROM campaign_runs WHERE run_id = r.id AND (?4 = '' OR configuration = ?4)) "
       "WHERE r.seq > ?1 AND (?2 = 0 OR r.state = ?2) AND (?3 = 0 OR r.kind = ?3) AND "
       "(?4 = '' OR EXISTS (SELECT 1 FROM campaign_runs x WHERE x.run_id = r.id AND x.configuration = ?4)) "
@@ -1391,10 +1456,35 @@ LeaseOutcome Store::lease(const std::string& worker, const std::vector<v1::JobKi
   }
   out.lease_id = random_hex128();
   out.expires_ms = now + std::int64_t{options_.lease_seconds} * 1000;
+  // Where this attempt starts (the latest checkpoint, or the beginning) and what the last one
+  // had reached: the steps between are computed twice.
+  std::optional<v1::RunCheckpoint> checkpoint;
+  {
+    auto c = db_->query("SELECT steps, shear_displacement, phase, size, sha256, stored FROM checkpoints WHERE run_id = ?1",
+                        best_id);
+    if (c.step()) {
+      checkpoint.emplace();
+      checkpoint->set_steps(static_cast<std::uint64_t>(c.i64(0)));
+      checkpoint->set_shear_displacement(c.f64(1));
+      checkpoint->set_phase(c.text(2));
+      checkpoint->set_size(static_cast<std::uint64_t>(c.i64(3)));
+      checkpoint->set_sha256(c.text(4));
+      set_timestamp(checkpoint->mutable_stored(), c.i64(5));
+    }
+  }
+  const std::uint64_t start = checkpoint ? checkpoint->steps() : 0;
+  std::uint64_t reached = 0;
+  {
+    auto p = db_->query("SELECT progress_pb FROM runs WHERE id = ?1 AND progress_pb IS NOT NULL", best_id);
+    v1::Progress last;
+    if (p.step() && last.ParseFromString(p.blob(0))) reached = last.steps();
+  }
+  const std::uint64_t lost = reached > start ? reached - start : 0;
   if (!move_run(*db_, best_id, kQueued, kRunning,
                 "attempts = attempts + 1, lease_id = ?2, lease_expires = ?3, worker = ?4, started = ?5, "
-                "progress_pb = NULL, cancel_requested = 0",
-                out.lease_id, out.expires_ms, worker, now))
+                "progress_pb = NULL, cancel_requested = 0, resumed_steps = ?6, lost_steps = lost_steps + ?7",
+                out.lease_id, out.expires_ms, worker, now, static_cast<std::int64_t>(start),
+                static_cast<std::int64_t>(lost)))
     throw ServiceError(StatusCode::INTERNAL, "the run chosen for a lease is no longer queued");
   auto q = db_->query("SELECT kind, parameters_json, packing_seed, COALESCE(packing_id, ''), attempts FROM runs WHERE id = ?1",
                       best_id);
@@ -1406,7 +1496,14 @@ LeaseOutcome Store::lease(const std::string& worker, const std::vector<v1::JobKi
   out.job.set_packing_seed(static_cast<std::uint64_t>(q.i64(2)));
   out.job.set_packing_id(q.text(3));
   out.job.set_attempt(q.i32(4));
-  add_event(*db_, best_id, now, "leased", fmt::format("worker {}, attempt {}", worker, out.job.attempt()));
+  if (checkpoint) *out.job.mutable_checkpoint() = *checkpoint;
+  add_event(*db_, best_id, now, "leased",
+            fmt::format("worker {}, attempt {}{}", worker, out.job.attempt(),
+                        checkpoint ? fmt::format(", resuming from the checkpoint at step {} ({}, δ = {:.4f} m){}",
+                                                 checkpoint->steps(), checkpoint->phase(),
+                                                 checkpoint->shear_displacement(),
+                                                 lost > 0 ? fmt::format("; {} steps computed again", lost) : "")
+                                   : (lost > 0 ? fmt::format(", from the start; {} steps computed again", lost) : "")));
   t.commit();
   return out;
 }
@@ -1603,6 +1700,134 @@ v1::RunState Store::release(const std::string& run_id, const std::string& lease_
   }
   t.commit();
   return state;
+}
+
+// ---- checkpoints ------------------------------------------------------------------------------
+
+v1::RunCheckpoint Store::store_checkpoint(const std::string& run_id, const std::string& lease_id, const fs::path& tmp,
+                                          const CheckpointRecord& record) {
+  const auto unavailable = [&](const std::string& reason) {
+    return ServiceError(StatusCode::UNAVAILABLE,
+                        fmt::format("the server cannot store the checkpoint of run {} now: {}; the previous one is "
+                                    "kept, try again later",
+                                    run_id, reason));
+  };
+  // A name of its own (the content's digest): renaming it into place replaces nothing another
+  // row names, and the previous checkpoint's file stays until the new row is committed.
+  const fs::path dir = checkpoints_dir();
+  const fs::path final_path = dir / fmt::format("{}.{}.h5", run_id, record.sha256);
+  if (::rename(tmp.c_str(), final_path.c_str()) != 0) {
+    const int err = errno;
+    ::unlink(tmp.c_str());
+    throw unavailable(fmt::format("cannot rename the upload to {}: {}", final_path.filename().string(), std::strerror(err)));
+  }
+  if (const int err = fsync_dir(dir); err != 0) {
+    ::unlink(final_path.c_str());
+    throw unavailable(fmt::format("cannot fsync the directory {}: {}", dir.string(), std::strerror(err)));
+  }
+  std::string previous;
+  v1::RunCheckpoint out;
+  {
+    std::lock_guard lock(mutex_);
+    const std::int64_t now = now_ms();
+    try {
+      Transaction t(*db_);
+      require_lease(*db_, run_id, lease_id);
+      {
+        auto q = db_->query("SELECT path FROM checkpoints WHERE run_id = ?1", run_id);
+        if (q.step()) previous = q.text(0);
+      }
+      const std::string rel = fs::relative(final_path, options_.data_dir).lexically_normal().string();
+      db_->query(
+             "INSERT INTO checkpoints(run_id, path, size, sha256, steps, shear_displacement, phase, lease_id, stored) "
+             "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9) ON CONFLICT(run_id) DO UPDATE SET path = excluded.path, "
+             "size = excluded.size, sha256 = excluded.sha256, steps = excluded.steps, "
+             "shear_displacement = excluded.shear_displacement, phase = excluded.phase, lease_id = excluded.lease_id, "
+             "stored = excluded.stored",
+             run_id, rel, static_cast<std::int64_t>(record.size), record.sha256, static_cast<std::int64_t>(record.steps),
+             record.shear_displacement, record.phase, lease_id, now)
+          .run();
+      t.commit();
+      if (previous == rel) previous.clear();  // the same bytes uploaded again
+    } catch (...) {
+      // Not recorded: the new file goes unless it is the one already recorded (same digest).
+      if (previous != fs::relative(final_path, options_.data_dir).lexically_normal().string()) ::unlink(final_path.c_str());
+      throw;
+    }
+    out.set_steps(record.steps);
+    out.set_shear_displacement(record.shear_displacement);
+    out.set_phase(record.phase);
+    out.set_size(record.size);
+    out.set_sha256(record.sha256);
+    set_timestamp(out.mutable_stored(), now);
+  }
+  if (!previous.empty()) {
+    std::error_code ec;
+    fs::remove(options_.data_dir / previous, ec);
+  }
+  return out;
+}
+
+ArtifactInfo Store::checkpoint_for_lease(const std::string& run_id, const std::string& lease_id) {
+  std::lock_guard lock(mutex_);
+  ReadTransaction t(*db_);
+  require_lease(*db_, run_id, lease_id);
+  auto q = db_->query("SELECT path, size, sha256 FROM checkpoints WHERE run_id = ?1", run_id);
+  if (!q.step())
+    throw ServiceError(StatusCode::NOT_FOUND, fmt::format("run {} has no stored checkpoint; start it from the beginning",
+                                                          run_id));
+  ArtifactInfo a;
+  a.path = options_.data_dir / q.text(0);
+  a.size = static_cast<std::uint64_t>(q.i64(1));
+  a.sha256 = q.text(2);
+  return a;
+}
+
+void Store::refuse_checkpoint(const std::string& run_id, const std::string& lease_id, const std::string& reason) {
+  std::string path;
+  {
+    std::lock_guard lock(mutex_);
+    Transaction t(*db_);
+    require_lease(*db_, run_id, lease_id);
+    auto q = db_->query("SELECT path, steps FROM checkpoints WHERE run_id = ?1", run_id);
+    std::int64_t steps = 0;
+    if (q.step()) {
+      path = q.text(0);
+      steps = q.i64(1);
+    }
+    db_->query("DELETE FROM checkpoints WHERE run_id = ?1", run_id).run();
+    db_->query("UPDATE runs SET resumed_steps = 0 WHERE id = ?1", run_id).run();
+    add_event(*db_, run_id, now_ms(), "checkpoint_refused",
+              fmt::format("the checkpoint at step {} was not resumed ({}); the run starts from the beginning", steps,
+                          reason.substr(0, kMaxEventDetail / 2)));
+    t.commit();
+  }
+  if (!path.empty()) {
+    std::error_code ec;
+    fs::remove(options_.data_dir / path, ec);
+  }
+}
+
+int Store::collect_checkpoint_files(std::chrono::seconds min_age) {
+  std::unordered_set<std::string> named;
+  {
+    std::lock_guard lock(mutex_);
+    ReadTransaction t(*db_);
+    auto q = db_->query("SELECT path FROM checkpoints");
+    while (q.step()) named.insert(fs::path(q.text(0)).filename().string());
+  }
+  int removed = 0;
+  std::error_code ec;
+  const auto now = fs::file_time_type::clock::now();
+  for (const auto& entry : fs::directory_iterator(checkpoints_dir(), ec)) {
+    const fs::path& p = entry.path();
+    std::error_code e2;
+    const bool old = now - fs::last_write_time(p, e2) >= min_age;
+    // A file being linked into place has no row for a moment: only files a minute old go.
+    const bool stray = (p.extension() == ".h5" && !named.count(p.filename().string())) || p.extension() == ".tmp";
+    if (stray && old && fs::remove(p, e2)) ++removed;
+  }
+  return removed;
 }
 
 }  // namespace rubble::service

@@ -37,7 +37,7 @@ class Db;
 // 1: the schema; 2: shear results carry breakage_events_before/during_shearing where known
 // (the v1 -> v2 step fills them in from the stored HDF5 files; see Store::migrate);
 // 3: runs.completed_lease, campaigns.complete, campaign_counts (+ triggers), run_events.
-inline constexpr int kSchemaVersion = 3;
+inline constexpr int kSchemaVersion = 4;
 
 // Most runs one submission transaction stores (mutex_ is released between two), and the time
 // after which a batch ends early (checked every 16 runs).
@@ -204,6 +204,7 @@ class Store {
 
   const StoreOptions& options() const { return options_; }
   std::filesystem::path artifacts_dir() const { return options_.data_dir / "artifacts"; }
+  std::filesystem::path checkpoints_dir() const { return options_.data_dir / "checkpoints"; }
 
   // The start-up reconciliation's findings (constant after construction).
   const ReconcileReport& reconcile_report() const { return reconcile_; }
@@ -288,6 +289,35 @@ class Store {
 
   // Requeues (or fails, or cancels) RUNNING runs whose lease expired; returns how many.
   int sweep_expired();
+
+  // ---- checkpoints (docs/service.md, "Checkpoints") ----
+  // The server keeps the latest valid checkpoint of each unfinished run: a row of `checkpoints`
+  // naming a file checkpoints/<run>.<sha256>.h5. A new one is stored (store_checkpoint) once it
+  // is complete, verified and durable, in one transaction with the lease check; the previous
+  // file is removed only after that commit. A run that ends (SUCCEEDED, FAILED, CANCELLED) loses
+  // its row in the transaction that ends it (a trigger) and its file at the next
+  // collect_checkpoint_files (the sweeper's, and at start-up).
+  struct CheckpointRecord {
+    std::uint64_t size = 0;
+    std::string sha256;
+    std::uint64_t steps = 0;
+    double shear_displacement = 0.0;
+    std::string phase;
+  };
+  // Links the verified, fsynced `tmp` (in checkpoints_dir()) into place and records it. Stale
+  // lease: ABORTED (the new file removed, the previous checkpoint kept); filesystem failures:
+  // UNAVAILABLE.
+  v1::RunCheckpoint store_checkpoint(const std::string& run_id, const std::string& lease_id,
+                                     const std::filesystem::path& tmp, const CheckpointRecord& record);
+  // The checkpoint of a run held by a current lease (NOT_FOUND when it has none).
+  ArtifactInfo checkpoint_for_lease(const std::string& run_id, const std::string& lease_id);
+  // The worker could not resume from the leased checkpoint: drop it, with the reason in the
+  // run's history ("checkpoint_refused"). Called by heartbeat() when its request says so.
+  void refuse_checkpoint(const std::string& run_id, const std::string& lease_id, const std::string& reason);
+  // Removes files of checkpoints/ that no row names and unfinished *.tmp uploads, of at least
+  // `min_age` (a file being stored has no row for a moment; at start-up nothing is being
+  // stored); returns how many.
+  int collect_checkpoint_files(std::chrono::seconds min_age = std::chrono::seconds(60));
 
   // History events (run_events), written in the transaction of the transition they record:
   //   leased        "worker W, attempt N"

@@ -25,7 +25,6 @@ import tempfile
 import time
 
 import h5py
-import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import harness  # noqa: E402  (tests/harness.py)
@@ -46,11 +45,6 @@ preset = "smoke"
 snapshot_interval = 0.01
 """
 
-# /meta attributes that describe the attempt, not the result.
-ATTEMPT_META = {"wall_time", "host", "started", "particle_steps_per_second", "threads", "resumed_steps",
-                "resumed_from"}
-
-
 def check(condition, message):
     if not condition:
         raise AssertionError(message)
@@ -65,40 +59,9 @@ def sim(*args, cwd, check_rc=0):
 
 
 def differences(a_path, b_path):
-    """Every dataset and attribute that differs between two run files (ATTEMPT_META excepted)."""
-    out = []
-
-    def same(x, y):
-        x, y = np.asarray(x), np.asarray(y)
-        if x.dtype.kind in "OSU" or y.dtype.kind in "OSU":
-            return x.shape == y.shape and bool(np.all(x == y))
-        return x.shape == y.shape and x.dtype == y.dtype and x.tobytes() == y.tobytes()
-
-    def walk(g, h, path):
-        for k in set(g.attrs) | set(h.attrs):
-            if path == "/meta" and k in ATTEMPT_META:
-                continue
-            if k not in g.attrs or k not in h.attrs:
-                out.append(f"{path}@{k} only in one file")
-            elif not same(g.attrs[k], h.attrs[k]):
-                out.append(f"{path}@{k}: {g.attrs[k]!r} vs {h.attrs[k]!r}")
-        for k in set(g) | set(h):
-            if k not in g or k not in h:
-                out.append(f"{path}/{k} only in one file")
-            elif isinstance(g[k], h5py.Group):
-                walk(g[k], h[k], f"{path}/{k}")
-            else:
-                if not same(g[k][()], h[k][()]):
-                    out.append(f"{path}/{k} differs")
-                walk_attrs(g[k], h[k], f"{path}/{k}")
-
-    def walk_attrs(g, h, path):
-        for k in set(g.attrs) | set(h.attrs):
-            if k not in g.attrs or k not in h.attrs or not same(g.attrs[k], h.attrs[k]):
-                out.append(f"{path}@{k} differs")
-
-    with h5py.File(a_path, "r") as a, h5py.File(b_path, "r") as b:
-        walk(a, b, "")
+    """What differs between two run files but the attempt's record in /meta."""
+    out = harness.run_file_differences(a_path, b_path)
+    with h5py.File(a_path, "r") as a:
         for group in ("series", "breakage", "summary", "snapshots"):
             check(group in a, f"{a_path} has no /{group}")
     return out

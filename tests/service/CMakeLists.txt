@@ -26,4 +26,12 @@ if(TARGET rubble AND TARGET rubble-worker)
                    --worker $<TARGET_FILE:rubble-worker> --stubs ${PROJECT_BINARY_DIR}/proto/python)
   set_tests_properties(service_test_trust_client PROPERTIES LABELS "service" TIMEOUT 180 RUN_SERIAL TRUE
                        ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
+  # Issue 14 («10»): checkpoints through the service, with real workers (kill -9, SIGTERM,
+  # stale and damaged uploads, the server killed mid-upload).
+  add_test(NAME service_test_checkpoints
+           COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_checkpoints.py
+                   --server $<TARGET_FILE:rubble-server> --worker $<TARGET_FILE:rubble-worker>
+                   --stubs ${PROJECT_BINARY_DIR}/proto/python)
+  set_tests_properties(service_test_checkpoints PROPERTIES LABELS "service" TIMEOUT 300 RUN_SERIAL TRUE
+                       ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
 endif()

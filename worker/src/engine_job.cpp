@@ -63,19 +63,25 @@ JobOutput run_packing_job(const std::string& parameters_json, int threads, const
   return out;
 }
 
-JobOutput run_shear_job(const std::string& parameters_json, const std::string& packing_path, int threads,
-                        const std::string& output_path, const ProgressCallback& progress) {
-  ShearRunParams params = shear_run_params_from_json(parameters_json);
-  params.engine.threads = threads;
-  params.packing.engine.threads = threads;
-  Packing packing = read_packing(packing_path);
-  // Thread counts are not part of a packing's identity; match them so that the engine's check
-  // (the packing was made with the run's packing parameters) compares what matters.
-  packing.params.engine.threads = threads;
+JobOutput run_shear_job(const ShearJob& job) {
+  ShearRunParams params = shear_run_params_from_json(job.parameters_json);
+  params.engine.threads = job.threads;
+  params.packing.engine.threads = job.threads;
 
   const std::string started = utc_timestamp();
   const auto t0 = Clock::now();
-  const ShearRunResult run = run_shear_test(packing, params, progress);
+  ShearRunResult run;
+  std::uint64_t resumed_particle_steps = 0;
+  if (job.resume != nullptr) {
+    run = resume_shear_test(*job.resume, params, job.control);
+    resumed_particle_steps = static_cast<std::uint64_t>(job.resume->state.ints("world.engine_counters").at(1));
+  } else {
+    Packing packing = read_packing(job.packing_path);
+    // Thread counts are not part of a packing's identity; match them so that the engine's check
+    // (the packing was made with the run's packing parameters) compares what matters.
+    packing.params.engine.threads = job.threads;
+    run = run_shear_test(packing, params, job.control);
+  }
   const double wall = seconds_since(t0);
   const ShearRunSummary& s = run.summary;
 
@@ -84,13 +90,16 @@ JobOutput run_shear_job(const std::string& parameters_json, const std::string& p
   meta.fidelity_json = to_canonical_json(params.fidelity);
   meta.host = rubble::host_name();
   meta.started = started;
-  meta.wall_time = wall;
-  meta.particle_steps_per_second = rate(s.particle_steps, wall);
-  meta.threads = threads;
-  write_run(output_path, run, meta);
+  // Every attempt's wall time; the speed is this attempt's.
+  meta.wall_time = wall + (job.resume != nullptr ? job.resume_meta.wall_time : 0.0);
+  meta.particle_steps_per_second = rate(s.particle_steps - resumed_particle_steps, wall);
+  meta.threads = job.threads;
+  meta.resumed_steps = job.resume != nullptr ? job.resume->steps : 0;
+  meta.resumed_from = job.resume != nullptr ? job.resume_meta.digest : "";
+  write_run(job.output_path, run, meta);
 
   JobOutput out;
-  out.artifact_path = output_path;
+  out.artifact_path = job.output_path;
   v1::RunResult& r = out.result;
   fill_window(*r.mutable_window(), s.window);
   r.set_breakage_events(s.breakage_events);
@@ -103,7 +112,8 @@ JobOutput run_shear_job(const std::string& parameters_json, const std::string& p
   r.set_dilation(s.dilation);
   r.set_time_step(s.time_step);
   r.set_preset(params.fidelity.preset);
-  fill_provenance(r, s.steps, s.particle_steps, wall);
+  fill_provenance(r, s.steps, s.particle_steps, meta.wall_time);
+  r.set_particle_steps_per_second(meta.particle_steps_per_second);
   return out;
 }
 

@@ -58,6 +58,7 @@ void LeaseKeeper::send_heartbeat() {
   {
     std::lock_guard lock(mutex_);
     *request.mutable_progress() = latest_;
+    if (!checkpoint_refused_.empty()) request.set_checkpoint_refused(net::clip_utf8(net::printable(checkpoint_refused_), 4000));
   }
   v1::HeartbeatResponse response;
   // A heartbeat older than the interval is useless; do not let one hang past the next.
@@ -65,6 +66,10 @@ void LeaseKeeper::send_heartbeat() {
   const grpc::Status status = stub_.Heartbeat(ctx.get(), request, &response);
   if (status.ok()) {
     last_contact_.store(std::chrono::steady_clock::now().time_since_epoch().count());
+    if (!request.checkpoint_refused().empty()) {
+      std::lock_guard lock(mutex_);
+      checkpoint_refused_.clear();
+    }
     if (response.cancel_requested() && !cancel_requested_.exchange(true))
       spdlog::info("run {}: the server asked to cancel it", short_id(run_id_));
     return;

@@ -37,6 +37,11 @@ class LeaseKeeper {
   bool lease_lost() const { return lease_lost_.load(); }
   // Marks the lease lost from outside (another call answered ABORTED).
   void mark_lost() { lease_lost_.store(true); }
+  // The leased checkpoint was not resumed: the next heartbeat tells the server why (once).
+  void refuse_checkpoint(const std::string& reason) {
+    std::lock_guard lock(mutex_);
+    checkpoint_refused_ = reason;
+  }
   // How long ago the server last answered a heartbeat (or since the keeper started): the
   // server is unreachable, not just unable to store an upload, when this grows.
   std::chrono::steady_clock::duration since_contact() const {
@@ -57,6 +62,7 @@ class LeaseKeeper {
   std::condition_variable wake_;
   bool stopping_ = false;     // guarded by mutex_
   v1::Progress latest_;       // guarded by mutex_
+  std::string checkpoint_refused_;  // guarded by mutex_; sent once
   std::atomic<bool> cancel_requested_{false};
   std::atomic<bool> lease_lost_{false};
   std::atomic<std::chrono::steady_clock::rep> last_contact_{std::chrono::steady_clock::now().time_since_epoch().count()};

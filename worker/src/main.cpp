@@ -2,9 +2,12 @@
 //
 //   rubble-worker [--server HOST:PORT] [--token-file F] [--tls-ca F] [--threads N]
 //                 [--until-drained] [--poll-seconds S] [--work-dir DIR] [--name NAME]
+//                 [--checkpoint-minutes M]
 //
 // SIGTERM / SIGINT stop the running job, give its lease back (the run is requeued at once,
-// without counting an attempt) and exit 0. Exit statuses: docs/client.md.
+// without counting an attempt) and exit 0; a shear run first writes and uploads a checkpoint,
+// which the next worker resumes from. Checkpoints also go up every M minutes of wall time
+// (default 10; 0: no checkpoints at all). Exit statuses: docs/client.md.
 #include <atomic>
 #include <csignal>
 #include <cstdlib>
@@ -65,7 +68,7 @@ int main(int argc, char** argv) {
   CLI::App app{"rubble-worker: run shear-box jobs leased from a rubble-server (see docs/client.md)"};
   std::string server = "127.0.0.1:50051", token_file, tls_ca, work_dir, name;
   int threads = 1;
-  double poll_seconds = 2.0, give_up_seconds = 300.0;
+  double poll_seconds = 2.0, give_up_seconds = 300.0, checkpoint_minutes = 10.0;
   bool until_drained = false;
   app.add_option("--server", server, "server address HOST:PORT")->envname("RUBBLE_SERVER")->capture_default_str();
   app.add_option("--token-file", token_file, "file holding the worker token (sent as a bearer token)")
@@ -81,6 +84,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--give-up-seconds", give_up_seconds, "exit (status 5) after the server has been unreachable this long")
       ->check(CLI::Range(1.0, 1e6))
+      ->capture_default_str();
+  app.add_option("--checkpoint-minutes", checkpoint_minutes,
+                 "wall time between the checkpoints of a shear run, uploaded to the server (0: none, not even on SIGTERM)")
+      ->check(CLI::Range(0.0, 1e6))
       ->capture_default_str();
   app.add_option("--work-dir", work_dir, "directory for temporary files (default: a new one under /tmp)");
   app.add_option("--name", name, "worker name in logs and results (default: HOST:PID)");
@@ -112,6 +119,7 @@ int main(int argc, char** argv) {
                                           : ""));
     options.threads = threads;
     options.until_drained = until_drained;
+    options.checkpoint_seconds = checkpoint_minutes * 60.0;
     options.poll = std::chrono::milliseconds(static_cast<long>(poll_seconds * 1000.0));
     options.give_up = std::chrono::seconds(static_cast<long>(give_up_seconds));
     std::optional<TempDir> temp;

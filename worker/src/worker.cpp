@@ -10,6 +10,8 @@
 #include <spdlog/spdlog.h>
 
 #include "lease_keeper.hpp"
+#include "rubble/checkpointer.hpp"
+#include "rubble/config.hpp"
 #include "rubble/net/printable.hpp"
 #include "rubble/error.hpp"
 #include "rubble/sha256.hpp"
@@ -46,14 +48,16 @@ struct JobFiles {
   JobFiles(const std::string& dir, const std::string& run_id)
       : artifact(fmt::format("{}/{}.h5", dir, run_id)),
         xdmf(fmt::format("{}/{}.xdmf", dir, run_id)),
-        packing(fmt::format("{}/{}.packing.h5", dir, run_id)) {}
+        packing(fmt::format("{}/{}.packing.h5", dir, run_id)),
+        checkpoint(fmt::format("{}/{}.checkpoint.h5", dir, run_id)),
+        leased_checkpoint(checkpoint + ".leased") {}  // execute_shear downloads to this name
   JobFiles(const JobFiles&) = delete;
   JobFiles& operator=(const JobFiles&) = delete;
   ~JobFiles() {
     std::error_code ec;
-    for (const std::string* p : {&artifact, &xdmf, &packing}) fs::remove(*p, ec);
+    for (const std::string* p : {&artifact, &xdmf, &packing, &checkpoint, &leased_checkpoint}) fs::remove(*p, ec);
   }
-  std::string artifact, xdmf, packing;
+  std::string artifact, xdmf, packing, checkpoint, leased_checkpoint;
 };
 
 // A lease that stopped being ours: the server said so, or it no longer knows the lease.
@@ -195,7 +199,7 @@ Worker::Outcome Worker::process(const v1::LeaseResponse& lease) {
 
   JobOutput output;
   try {
-    output = execute(lease, keeper, files.artifact, files.packing);
+    output = execute(lease, keeper, files.artifact, files.packing, files.checkpoint);
   } catch (const Error& e) {
     if (e.code() == ErrorCode::cancelled) {
       if (keeper.lease_lost()) {
@@ -229,21 +233,145 @@ Worker::Outcome Worker::process(const v1::LeaseResponse& lease) {
 }
 
 JobOutput Worker::execute(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& artifact_path,
-                          const std::string& packing_path) {
+                          const std::string& packing_path, const std::string& checkpoint_path) {
   const v1::Job& job = lease.job();
-  const ProgressCallback progress = [&](const Progress& p) {
-    keeper.report(p);
-    return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost();
-  };
   switch (job.kind()) {
-    case v1::JOB_KIND_PACKING:
+    case v1::JOB_KIND_PACKING: {
+      const ProgressCallback progress = [&](const Progress& p) {
+        keeper.report(p);
+        return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost();
+      };
       return run_packing_job(job.parameters_json(), options_.threads, artifact_path, progress);
+    }
     case v1::JOB_KIND_SHEAR:
-      fetch_packing(lease, keeper, packing_path);
-      return run_shear_job(job.parameters_json(), packing_path, options_.threads, artifact_path, progress);
+      return execute_shear(lease, keeper, artifact_path, packing_path, checkpoint_path);
     default:
       throw Error(ErrorCode::invalid_input, fmt::format("the server leased a job of unknown kind {}",
                                                         static_cast<int>(job.kind())));
+  }
+}
+
+// A shear run: from the leased checkpoint when there is one that resumes, else from its packing;
+// checkpoints every options_.checkpoint_seconds and on SIGTERM, each uploaded at once.
+JobOutput Worker::execute_shear(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& artifact_path,
+                                const std::string& packing_path, const std::string& checkpoint_path) {
+  const v1::Job& job = lease.job();
+  const std::string id = short_id(job.run_id());
+  ShearJob sj;
+  sj.parameters_json = job.parameters_json();
+  sj.threads = options_.threads;
+  sj.output_path = artifact_path;
+  std::optional<ShearCheckpoint> from;
+  if (job.has_checkpoint()) from = fetch_checkpoint(lease, keeper, checkpoint_path + ".leased", sj.resume_meta);
+  if (from) {
+    sj.resume = &*from;
+    spdlog::info("run {}: resuming from its checkpoint at step {} ({}, δ = {:.4f} m)", id, from->steps, from->phase,
+                 from->shear_displacement);
+  } else {
+    fetch_packing(lease, keeper, packing_path);
+    sj.packing_path = packing_path;
+  }
+  const bool checkpoints = options_.checkpoint_seconds > 0.0;
+  std::optional<Checkpointer> keeper_of_checkpoints;
+  if (checkpoints)
+    keeper_of_checkpoints.emplace(Checkpointer::Options{
+        .path = checkpoint_path,
+        .every_seconds = options_.checkpoint_seconds,
+        .stop = &stop_,
+        .prior_wall_time = from ? sj.resume_meta.wall_time : 0.0,
+        .after_write = [&](const std::string& path, const ShearCheckpoint&) { upload_checkpoint(lease, keeper, path); }});
+  // With checkpoints a stopping worker ends the run through the checkpointer (a last
+  // checkpoint, uploaded, then Error(cancelled)), not through the progress report.
+  sj.control.progress = [&](const Progress& p) {
+    keeper.report(p);
+    return (checkpoints || !stop_.load()) && !keeper.cancel_requested() && !keeper.lease_lost();
+  };
+  if (checkpoints) {
+    sj.control.checkpoint_due = [&](std::uint64_t steps) { return keeper_of_checkpoints->due(steps); };
+    sj.control.checkpoint = [&](const ShearCheckpoint& ck) { keeper_of_checkpoints->write(ck); };
+  }
+  return run_shear_job(sj);
+}
+
+std::optional<ShearCheckpoint> Worker::fetch_checkpoint(const v1::LeaseResponse& lease, LeaseKeeper& keeper,
+                                                        const std::string& path, CheckpointMeta& meta) {
+  const v1::Job& job = lease.job();
+  const std::string id = short_id(job.run_id());
+  v1::DownloadCheckpointRequest request;
+  request.set_lease_id(lease.lease_id());
+  request.set_run_id(job.run_id());
+  const auto keep_going = [&] { return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost(); };
+  const grpc::Status status = with_retries(
+      [&] {
+        auto ctx = net::make_context(options_.endpoint, kStreamDeadline);
+        auto reader = stub_->DownloadCheckpoint(ctx.get(), request);
+        return net::download_to_file(*ctx, *reader, path, keep_going);
+      },
+      options_.give_up, Retry::until_stopped);
+  if (!keep_going()) throw Error(ErrorCode::cancelled, "stopped while downloading the checkpoint");
+  if (status.error_code() == grpc::StatusCode::ABORTED) {
+    keeper.mark_lost();
+    throw Error(ErrorCode::cancelled, "the lease was lost while downloading the checkpoint");
+  }
+  std::string why;
+  if (!status.ok()) {
+    why = fmt::format("downloading it failed: {}", describe(status));
+  } else {
+    try {
+      ShearCheckpoint ck = read_checkpoint(path, &meta);
+      ShearRunParams params = shear_run_params_from_json(job.parameters_json());
+      if (const std::string d = run_difference(ck.params, params); !d.empty())
+        throw Error(ErrorCode::invalid_input, fmt::format("it is of other parameters ({})", d));
+      std::error_code ec;
+      fs::remove(path, ec);
+      return ck;
+    } catch (const Error& e) {
+      why = e.what();
+    }
+  }
+  std::error_code ec;
+  fs::remove(path, ec);
+  spdlog::warn("run {}: its checkpoint at step {} is not resumed ({}); the run starts from the beginning", id,
+               job.checkpoint().steps(), why);
+  keeper.refuse_checkpoint(why);
+  return std::nullopt;
+}
+
+void Worker::upload_checkpoint(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& path) {
+  const v1::Job& job = lease.job();
+  const std::string id = short_id(job.run_id());
+  if (keeper.lease_lost()) return;
+  v1::UploadCheckpointRequest message;
+  v1::CheckpointHeader& header = *message.mutable_header();
+  header.set_lease_id(lease.lease_id());
+  header.set_run_id(job.run_id());
+  header.set_size(fs::file_size(path));
+  header.set_sha256(sha256_file_hex(path));
+  v1::UploadCheckpointResponse response;
+  // One try, bounded: the run goes on whatever happens, and the next checkpoint tries again.
+  auto ctx = net::make_context(options_.endpoint, std::chrono::seconds(60));
+  auto writer = stub_->UploadCheckpoint(ctx.get(), &response);
+  bool ok = writer->Write(message);
+  std::ifstream in(path, std::ios::binary);
+  std::string buffer(kChunkBytes, '\0');
+  while (ok && in) {
+    in.read(buffer.data(), static_cast<std::streamsize>(buffer.size()));
+    const auto n = static_cast<std::size_t>(in.gcount());
+    if (n == 0) break;
+    message.set_chunk(buffer.data(), n);
+    ok = writer->Write(message);
+  }
+  if (ok) writer->WritesDone();
+  const grpc::Status status = writer->Finish();
+  if (status.ok()) {
+    spdlog::info("run {}: checkpoint at step {} uploaded ({} bytes, δ = {:.4f} m)", id, response.checkpoint().steps(),
+                 header.size(), response.checkpoint().shear_displacement());
+  } else if (lease_gone(status)) {
+    keeper.mark_lost();
+    spdlog::warn("run {}: the checkpoint was refused, the lease is lost ({}); the run stops", id, describe(status));
+  } else {
+    spdlog::warn("run {}: the checkpoint could not be uploaded ({}); the run goes on, the next checkpoint tries again",
+                 id, describe(status));
   }
 }
 

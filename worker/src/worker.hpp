@@ -1,4 +1,5 @@
 #pragma once
+#include <optional>
 // The worker's loop: Lease -> (download the packing) -> run the engine while a LeaseKeeper
 // heartbeats -> Complete, Fail or Release -> repeat. Stateless: everything it needs comes with
 // the lease, and everything it keeps on disk is removed when the job ends.
@@ -23,6 +24,7 @@ struct Options {
   bool until_drained = false;  // exit once the server twice has nothing to lease
   std::chrono::milliseconds poll{2000};       // between Lease calls when nothing is runnable
   std::chrono::seconds give_up{300};          // the server unreachable this long: exit
+  double checkpoint_seconds = 600.0;          // wall time between checkpoints (0: none at all)
 };
 
 using net::ExitStatus;
@@ -38,8 +40,15 @@ class Worker {
   enum class Outcome { done, stopped };
   Outcome process(const v1::LeaseResponse& lease);
   JobOutput execute(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& artifact_path,
-                    const std::string& packing_path);
+                    const std::string& packing_path, const std::string& checkpoint_path);
   void fetch_packing(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& path);
+  JobOutput execute_shear(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& artifact_path,
+                          const std::string& packing_path, const std::string& checkpoint_path);
+  // The leased checkpoint, downloaded and read (std::nullopt, and the server told why, when it
+  // cannot be resumed: the run then starts from the beginning).
+  std::optional<ShearCheckpoint> fetch_checkpoint(const v1::LeaseResponse& lease, LeaseKeeper& keeper,
+                                                  const std::string& path, CheckpointMeta& meta);
+  void upload_checkpoint(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& path);
   void complete(const v1::LeaseResponse& lease, JobOutput& output, LeaseKeeper& keeper);
   void fail(const v1::LeaseResponse& lease, const LeaseKeeper& keeper, const std::string& error, bool retryable);
   void release(const v1::LeaseResponse& lease);
