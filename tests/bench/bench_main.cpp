@@ -11,6 +11,8 @@
 //                          loaded into a world with 1 or 2 threads and timed undamped. Both
 //                          thread counts time the same state; the engine is bit-identical across
 //                          thread counts, so the state hashes after the timed steps agree.
+//   checkpoint             size, write and read time of a checkpoint of brick beds of 260, 1 300
+//                          and 16 000 blocks (docs/hdf5-layout.md, "Checkpoint file")
 //   scale_250 ... 16000    jittered brick beds (3 degrees, 1 mm gaps) of exactly N blocks, about
 //                          1.5 times as wide as tall, in an open box; collapsed under 5 g, relaxed
 //                          under 1 g, then timed undamped: cost per particle-step against N.
@@ -27,6 +29,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <memory>
@@ -39,6 +42,7 @@
 #include <fmt/format.h>
 
 #include "rubble/bed.hpp"
+#include "rubble/h5io.hpp"
 #include "rubble/params.hpp"
 #include "rubble/rng.hpp"
 #include "rubble/world.hpp"
@@ -314,10 +318,11 @@ void run_breakage_overhead(const Options& opt) {
 
 // --- scale_N: brick beds of N blocks ----------------------------------------------------------
 
-Result run_scale(const std::string& name, int target, const Options& opt) {
-  Result r;
-  r.name = name;
-  r.threads = opt.scale_threads;
+// A jittered brick bed of exactly `target` blocks, collapsed and relaxed (r.settle_* record it).
+// `settle_scale` shortens the settling (the checkpoint case needs a bed in contact, not a
+// settled one).
+std::unique_ptr<PrismWorld> brick_bed(const std::string& name, int target, const Options& opt, double settle_scale,
+                                      Result& r) {
   rubble::EngineParams params;
   params.threads = opt.scale_threads;
   params.time_step = 5.0e-6;
@@ -358,17 +363,28 @@ Result run_scale(const std::string& name, int target, const Options& opt) {
   const rubble::Vec2 g = params.gravity;
   world->set_gravity(5.0 * g);
   world->set_global_damping(5.0);
-  const rubble::SettleResult s1 = rubble::settle(*world, scaled(60000, opt.steps_scale, 100), 1.0e-4, 1000);
+  const rubble::SettleResult s1 =
+      rubble::settle(*world, scaled(60000, opt.steps_scale * settle_scale, 100), 1.0e-4, 1000);
   world->set_gravity(g);
   world->set_global_damping(100.0);
-  const rubble::SettleResult s2 = rubble::settle(*world, scaled(8000, opt.steps_scale, 100), 2.0e-6, 1000);
+  const rubble::SettleResult s2 =
+      rubble::settle(*world, scaled(8000, opt.steps_scale * settle_scale, 100), 2.0e-6, 1000);
   world->set_global_damping(0.0);
   r.settled = s1.settled && s2.settled;
+  r.particles = static_cast<std::size_t>(placed);
   r.settle_steps = world->step_count();
   r.settle_seconds = seconds_since(t0);
   fmt::print(stderr, "[{}] settled: {} steps (5 g) + {} steps (1 g) in {:.1f} s, KE/particle {:.3e} J ({})\n",
              name, s1.steps, s2.steps, r.settle_seconds, s2.kinetic_energy / placed,
              s1.settled && s2.settled ? "below thresholds" : "step limit reached");
+  return world;
+}
+
+Result run_scale(const std::string& name, int target, const Options& opt) {
+  Result r;
+  r.name = name;
+  r.threads = opt.scale_threads;
+  auto world = brick_bed(name, target, opt, 1.0, r);
 
   // About the same number of particle-steps for every N (fewer for the largest).
   const std::uint64_t budget = target >= 16000 ? 8'000'000ULL : 12'000'000ULL;
@@ -379,12 +395,56 @@ Result run_scale(const std::string& name, int target, const Options& opt) {
   return r;
 }
 
+// --- checkpoint: size and write/read time of a checkpoint at 260, 1 300 and 16 000 blocks -------
+//
+// The world's state of a brick bed in contact (collapsed for a fifth of the scale cases'
+// settling), as a checkpoint file (docs/hdf5-layout.md, "Checkpoint file"): save_state, HDF5
+// write with its digest, fsync and rename; then read back (digest check, decode) and load into a
+// new world, which must step on exactly as the original (state hashes after 20 steps).
+void run_checkpoint_case(const Options& opt) {
+  const std::string dir = std::filesystem::temp_directory_path().string();
+  for (int n : {260, 1300, 16000}) {
+    Result r;
+    const std::string name = fmt::format("checkpoint_{}", n);
+    auto world = brick_bed(name, n, opt, 0.2, r);
+    world->run(10);
+    const std::string path = fmt::format("{}/rubble-bench-checkpoint-{}.h5", dir, n);
+    double save_s = 1e30, write_s = 1e30, read_s = 1e30;
+    std::uintmax_t bytes = 0;
+    rubble::ShearCheckpoint ck;
+    for (int rep = 0; rep < 3; ++rep) {  // the best of three: a shared machine
+      auto t0 = Clock::now();
+      rubble::ShearCheckpoint c;
+      world->save_state(c.state);
+      save_s = std::min(save_s, seconds_since(t0));
+      t0 = Clock::now();
+      rubble::write_checkpoint(path, c, rubble::CheckpointMeta{});
+      write_s = std::min(write_s, seconds_since(t0));
+      bytes = std::filesystem::file_size(path);
+      t0 = Clock::now();
+      ck = rubble::read_checkpoint(path);
+      read_s = std::min(read_s, seconds_since(t0));
+    }
+    PrismWorld copy(world->params());
+    copy.load_state(ck.state);
+    world->run(20);
+    copy.run(20);
+    const bool same = world->state_hash() == copy.state_hash();
+    std::filesystem::remove(path);
+    std::size_t pairs = world->pairs().size();
+    fmt::print("bench case={} particles={} pairs={} bytes={} bytes_per_particle={:.0f} save_ms={:.2f} "
+               "write_ms={:.2f} read_ms={:.2f} resumed_state_equal={}\n",
+               name, world->particle_count(), pairs, bytes, static_cast<double>(bytes) / static_cast<double>(world->particle_count()),
+               1e3 * save_s, 1e3 * write_s, 1e3 * read_s, same ? "yes" : "NO");
+  }
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"rubble-bench: particle-steps per second and memory of the DEM step"};
   const std::vector<std::string> all = {"bed260_t1", "bed260_t2", "breakage_overhead", "scale_250",
-                                        "scale_1000", "scale_4000", "scale_16000"};
+                                        "scale_1000", "scale_4000", "scale_16000", "checkpoint"};
   std::vector<std::string> cases;
   Options opt;
   app.add_option("--case", cases, "case to run (repeatable); default: all")
@@ -411,6 +471,10 @@ int main(int argc, char** argv) {
       Result r;
       if (name == "breakage_overhead") {
         run_breakage_overhead(opt);
+        continue;
+      }
+      if (name == "checkpoint") {
+        run_checkpoint_case(opt);
         continue;
       }
       if (name == "bed260_t1") {

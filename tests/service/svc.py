@@ -621,6 +621,18 @@ def make_unwritable(path):
     return undo
 
 
+def start_worker(tmp, server, name, *extra):
+    """A real rubble-worker (ARGS.worker: the test file's --worker flag) leasing from `server`,
+    polling every 0.2 s, logging to tmp/NAME.log; returns (process, log path, work directory)."""
+    log = os.path.join(tmp, f"{name}.log")
+    work = os.path.join(tmp, f"{name}.work")
+    os.makedirs(work, exist_ok=True)
+    proc = subprocess.Popen([ARGS.worker, "--server", server.address, "--work-dir", work, "--name", name,
+                             "--poll-seconds", "0.2"] + list(extra),
+                            stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    return proc, log, work
+
+
 def new_server(tmp, servers, **kw):
     s = Server(tmp, **kw)
     servers.append(s)

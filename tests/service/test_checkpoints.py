@@ -53,12 +53,7 @@ def spec(name="checkpoints"):
 
 
 def start_worker(tmp, server, name, *extra):
-    log = os.path.join(tmp, f"{name}.log")
-    work = os.path.join(tmp, f"{name}.work")
-    os.makedirs(work, exist_ok=True)
-    proc = subprocess.Popen([svc.ARGS.worker, "--server", server.address, "--work-dir", work, "--name", name,
-                             "--poll-seconds", "0.2"] + list(extra),
-                            stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    proc, log, _ = svc.start_worker(tmp, server, name, *extra)
     return proc, log
 
 

@@ -54,14 +54,7 @@ def quick_spec(name, configs=1, seeds=(1,)):
     return spec
 
 
-def start_worker(tmp, server, name, *extra):
-    log = os.path.join(tmp, f"{name}.log")
-    work = os.path.join(tmp, f"{name}.work")
-    os.makedirs(work, exist_ok=True)
-    proc = subprocess.Popen([svc.ARGS.worker, "--server", server.address, "--work-dir", work, "--name", name,
-                             "--poll-seconds", "0.2"] + list(extra),
-                            stdout=open(log, "w"), stderr=subprocess.STDOUT)
-    return proc, log, work
+start_worker = svc.start_worker
 
 
 def stop_process(proc):

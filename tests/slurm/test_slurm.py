@@ -15,7 +15,9 @@ deploy/systemd/ pass `systemd-analyze verify` and their commands run.
             batch shell only, as `--signal=B:TERM@...` delivers it): it releases the lease and
             exits 0, the run is queued again at once and the third pilot starts. While the run
             shears again its new worker is cancelled outright (`scancel`): the same. The last
-            pilot finishes everything and leaves by itself (--until-drained). Every run
+            pilot finishes everything and leaves by itself (--until-drained). The warned and
+            the cancelled worker each checkpoint and upload before they release; each next pilot
+            resumes from the latest checkpoint (issue 14). Every run
             SUCCEEDED exactly once (one success in the logs, one artifact, one counted
             attempt).
 
@@ -574,6 +576,14 @@ def test_slurm(cluster):
     log = worker_log(cluster, job, first)
     assert f"run {short}: stopped (the worker is stopping); lease released" in log, log
     assert cluster.tasks(job)[first] == ("COMPLETED", "0:0"), cluster.tasks(job)[first]
+    # The warned pilot checkpointed and uploaded before it released (issue 14): the run's record
+    # holds that checkpoint, and the next pilot resumes from it.
+    m = re.search(rf"run {short}: checkpoint at step (\d+) uploaded", log)
+    assert m, f"the warned pilot uploaded no checkpoint: {log}"
+    warned_steps = int(m.group(1))
+    r = next(r for r in cluster.runs(campaign) if r["id"] == long_run)
+    assert int(r.get("checkpoint", {}).get("steps", "0")) >= warned_steps, r
+    print(f"      the warned pilot's checkpoint: step {warned_steps}", flush=True)
 
     # 2. Outright cancellation of the pilot that took the long run over (the third, or the
     #    other first one).
@@ -587,6 +597,7 @@ def test_slurm(cluster):
     log = worker_log(cluster, job, second)
     assert f"run {short}: stopped (the worker is stopping); lease released" in log, log
     assert cluster.tasks(job)[second][0] == "CANCELLED", cluster.tasks(job)[second]
+    assert f"run {short}: resuming from its checkpoint at step {warned_steps}" in log, log
 
     # 3. The remaining pilot drains the queue and leaves; nothing is left in Slurm's queue.
     def drained():
@@ -621,6 +632,9 @@ def test_slurm(cluster):
     done = next(r for r in runs if r["id"] == long_run)
     assert done["result"]["worker"] not in (first_name, second_name), done["result"]["worker"]
     assert done["result"]["window"]["mean_shear_force"] > 0, done["result"]
+    # It ended from a checkpoint, not from the start, and none is kept once it succeeded.
+    assert int(done.get("resumed_steps", "0")) > warned_steps, done
+    assert "checkpoint" not in done, done
     assert ": done, " in cluster.rubble("status", campaign, "--watch", timeout=30)
 
 

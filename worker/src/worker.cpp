@@ -60,6 +60,22 @@ struct JobFiles {
   std::string artifact, xdmf, packing, checkpoint, leased_checkpoint;
 };
 
+// After the header: the file at `path` in chunks of at most kChunkBytes, each in `message`'s
+// chunk field. False when a write failed (the stream broke: Finish() says why).
+template <class Writer, class Message>
+bool send_chunks(Writer& writer, Message& message, const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::string buffer(kChunkBytes, '\0');
+  while (in) {
+    in.read(buffer.data(), static_cast<std::streamsize>(buffer.size()));
+    const auto n = static_cast<std::size_t>(in.gcount());
+    if (n == 0) break;
+    message.set_chunk(buffer.data(), n);
+    if (!writer.Write(message)) return false;
+  }
+  return true;
+}
+
 // A lease that stopped being ours: the server said so, or it no longer knows the lease.
 bool lease_gone(const grpc::Status& s) {
   return s.error_code() == grpc::StatusCode::ABORTED || s.error_code() == grpc::StatusCode::NOT_FOUND;
@@ -300,19 +316,9 @@ std::optional<ShearCheckpoint> Worker::fetch_checkpoint(const v1::LeaseResponse&
   v1::DownloadCheckpointRequest request;
   request.set_lease_id(lease.lease_id());
   request.set_run_id(job.run_id());
-  const auto keep_going = [&] { return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost(); };
-  const grpc::Status status = with_retries(
-      [&] {
-        auto ctx = net::make_context(options_.endpoint, kStreamDeadline);
-        auto reader = stub_->DownloadCheckpoint(ctx.get(), request);
-        return net::download_to_file(*ctx, *reader, path, keep_going);
-      },
-      options_.give_up, Retry::until_stopped);
-  if (!keep_going()) throw Error(ErrorCode::cancelled, "stopped while downloading the checkpoint");
-  if (status.error_code() == grpc::StatusCode::ABORTED) {
-    keeper.mark_lost();
-    throw Error(ErrorCode::cancelled, "the lease was lost while downloading the checkpoint");
-  }
+  const grpc::Status status = download_for_lease(keeper, path, "the checkpoint", [&](grpc::ClientContext* ctx) {
+    return stub_->DownloadCheckpoint(ctx, request);
+  });
   std::string why;
   if (!status.ok()) {
     why = fmt::format("downloading it failed: {}", describe(status));
@@ -351,17 +357,7 @@ void Worker::upload_checkpoint(const v1::LeaseResponse& lease, LeaseKeeper& keep
   // One try, bounded: the run goes on whatever happens, and the next checkpoint tries again.
   auto ctx = net::make_context(options_.endpoint, std::chrono::seconds(60));
   auto writer = stub_->UploadCheckpoint(ctx.get(), &response);
-  bool ok = writer->Write(message);
-  std::ifstream in(path, std::ios::binary);
-  std::string buffer(kChunkBytes, '\0');
-  while (ok && in) {
-    in.read(buffer.data(), static_cast<std::streamsize>(buffer.size()));
-    const auto n = static_cast<std::size_t>(in.gcount());
-    if (n == 0) break;
-    message.set_chunk(buffer.data(), n);
-    ok = writer->Write(message);
-  }
-  if (ok) writer->WritesDone();
+  if (writer->Write(message) && send_chunks(*writer, message, path)) writer->WritesDone();
   const grpc::Status status = writer->Finish();
   if (status.ok()) {
     spdlog::info("run {}: checkpoint at step {} uploaded ({} bytes, δ = {:.4f} m)", id, response.checkpoint().steps(),
@@ -375,6 +371,25 @@ void Worker::upload_checkpoint(const v1::LeaseResponse& lease, LeaseKeeper& keep
   }
 }
 
+template <class Open>
+grpc::Status Worker::download_for_lease(LeaseKeeper& keeper, const std::string& path, const char* what, Open open) {
+  const auto keep_going = [&] { return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost(); };
+  const grpc::Status status = with_retries(
+      [&] {
+        auto ctx = net::make_context(options_.endpoint, kStreamDeadline);
+        auto reader = open(ctx.get());
+        return net::download_to_file(*ctx, *reader, path, keep_going);
+      },
+      options_.give_up, Retry::until_stopped);
+  if (status.ok()) return status;
+  if (!keep_going()) throw Error(ErrorCode::cancelled, fmt::format("stopped while downloading {}", what));
+  if (status.error_code() == grpc::StatusCode::ABORTED) {
+    keeper.mark_lost();
+    throw Error(ErrorCode::cancelled, fmt::format("the lease was lost while downloading {}", what));
+  }
+  return status;
+}
+
 void Worker::fetch_packing(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& path) {
   const v1::Job& job = lease.job();
   if (job.packing_id().empty())
@@ -382,20 +397,10 @@ void Worker::fetch_packing(const v1::LeaseResponse& lease, LeaseKeeper& keeper, 
   v1::DownloadPackingRequest request;
   request.set_lease_id(lease.lease_id());
   request.set_packing_id(job.packing_id());
-  const auto keep_going = [&] { return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost(); };
-  const grpc::Status status = with_retries(
-      [&] {
-        auto ctx = net::make_context(options_.endpoint, kStreamDeadline);
-        auto reader = stub_->DownloadPacking(ctx.get(), request);
-        return net::download_to_file(*ctx, *reader, path, keep_going);
-      },
-      options_.give_up, Retry::until_stopped);
+  const grpc::Status status = download_for_lease(keeper, path, "the packing", [&](grpc::ClientContext* ctx) {
+    return stub_->DownloadPacking(ctx, request);
+  });
   if (status.ok()) return;
-  if (!keep_going()) throw Error(ErrorCode::cancelled, "stopped while downloading the packing");
-  if (status.error_code() == grpc::StatusCode::ABORTED) {
-    keeper.mark_lost();
-    throw Error(ErrorCode::cancelled, "the lease was lost while downloading the packing");
-  }
   throw Error(ErrorCode::io, fmt::format("downloading packing {}: {}", short_id(job.packing_id()), describe(status)));
 }
 
@@ -428,17 +433,7 @@ void Worker::complete(const v1::LeaseResponse& lease, JobOutput& output, LeaseKe
     header.set_lease_id(lease.lease_id());
     header.set_run_id(job.run_id());
     *header.mutable_result() = result;
-    bool ok = writer->Write(message);
-    std::ifstream in(output.artifact_path, std::ios::binary);
-    std::string buffer(kChunkBytes, '\0');
-    while (ok && in) {
-      in.read(buffer.data(), static_cast<std::streamsize>(buffer.size()));
-      const auto n = static_cast<std::size_t>(in.gcount());
-      if (n == 0) break;
-      message.set_chunk(buffer.data(), n);
-      ok = writer->Write(message);
-    }
-    if (ok) writer->WritesDone();
+    if (writer->Write(message) && send_chunks(*writer, message, output.artifact_path)) writer->WritesDone();
     return writer->Finish();
   };
   // The server gone longer than this (and longer than the lease) has let the lease expire.

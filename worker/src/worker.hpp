@@ -58,6 +58,11 @@ class Worker {
   enum class Retry { until_stopped, even_when_stopping };
   template <class Call>
   grpc::Status with_retries(Call&& call, std::chrono::seconds budget, Retry mode);
+  // Downloads the stream `open(context)` starts into `path`, with retries; throws
+  // Error(cancelled) when the worker stops or the lease is lost meanwhile (`what` says what was
+  // being downloaded); otherwise returns the last status.
+  template <class Open>
+  grpc::Status download_for_lease(LeaseKeeper& keeper, const std::string& path, const char* what, Open open);
   // Sleeps for `d` unless stopped first; returns false when stopped.
   bool pause(std::chrono::milliseconds d) const;
 
