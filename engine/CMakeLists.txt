@@ -53,7 +53,8 @@ target_include_directories(rubble_engine PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src
 target_link_libraries(rubble_engine PUBLIC rubble::params Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE fmt::fmt CGAL::CGAL)
 rubble_set_warnings(rubble_engine)
 
-add_library(rubble_scene src/shear_box.cpp)
+add_library(rubble_scene src/shear_box.cpp src/shear_test.cpp)
+target_include_directories(rubble_scene PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 add_library(rubble::scene ALIAS rubble_scene)
 target_link_libraries(rubble_scene PUBLIC rubble::engine rubble::analysis PRIVATE fmt::fmt)
 rubble_set_warnings(rubble_scene)

@@ -243,7 +243,10 @@ int cmd_shear(const ShearOptions& o) {
                                                                   .every_seconds = o.checkpoint_every,
                                                                   .stop = &g_interrupted,
                                                                   .prior_wall_time = from_meta.wall_time,
-                                                                  .after_write = {}});
+                                                                  .after_write = {},
+                                                                  .on_error = [](const std::string& m) {
+                                                                    fmt::print(stderr, "\nrubble-sim: warning: {}\n", m);
+                                                                  }});
   ShearRunResult r;
   double per_metre = 0.0, shear_rate = 0.0;
   {
@@ -294,8 +297,9 @@ int cmd_shear(const ShearOptions& o) {
     fmt::print("  shearing             {:.2f} s per cm of δ, {:.3g} particle-steps/s; δ_max = 0.4 m would take {}\n",
                per_metre * 0.01, shear_rate, format_duration(per_metre * 0.4));
   if (keeper)
-    fmt::print("  checkpoints          {} written to {} ({:.3f} s writing)\n", keeper->written(), o.checkpoint,
-               keeper->write_seconds());
+    fmt::print("  checkpoints          {} written to {} ({:.3f} s writing){}\n", keeper->written(), o.checkpoint,
+               keeper->write_seconds(),
+               keeper->failed() > 0 ? fmt::format(", {} could not be written", keeper->failed()) : "");
   fmt::print("  written              {}\n", o.out);
   // Breakage the time step held back (fidelity.fragment_time_step = "refuse" only): a fragment
   // is then made only when its own critical step is at least Δt / time_step_safety.

@@ -24,17 +24,33 @@ void Checkpointer::write(const ShearCheckpoint& checkpoint) {
   meta.host = host_name();
   meta.created = utc_timestamp();
   meta.wall_time = options_.prior_wall_time + std::chrono::duration<double>(t0 - start_).count();
-  write_checkpoint(options_.path, checkpoint, meta);
-  ++written_;
+  bool ok = true;
+  try {
+    write_checkpoint(options_.path, checkpoint, meta);
+  } catch (const Error& e) {
+    if (e.code() == ErrorCode::cancelled) throw;
+    ok = false;
+    ++failed_;
+    if (options_.on_error)
+      options_.on_error(fmt::format("the checkpoint at step {} could not be written ({}); the run goes on, the "
+                                    "previous checkpoint stays",
+                                    checkpoint.steps, e.what()));
+  }
   last_ = Clock::now();
-  write_seconds_ += std::chrono::duration<double>(last_ - t0).count();
-  if (options_.after_write) options_.after_write(options_.path, checkpoint);
+  if (ok) {
+    ++written_;
+    write_seconds_ += std::chrono::duration<double>(last_ - t0).count();
+    if (options_.after_write) options_.after_write(options_.path, checkpoint);
+  }
   if (stop_requested())
     throw Error(ErrorCode::cancelled,
-                fmt::format("interrupted at step {} ({} at t = {:.4f} s, δ = {:.4f} m); the run's state is in the "
-                            "checkpoint {} (resume with --resume)",
-                            checkpoint.steps, checkpoint.phase, checkpoint.time, checkpoint.shear_displacement,
-                            options_.path));
+                ok ? fmt::format("interrupted at step {} ({} at t = {:.4f} s, δ = {:.4f} m); the run's state is in the "
+                                 "checkpoint {} (resume with --resume)",
+                                 checkpoint.steps, checkpoint.phase, checkpoint.time, checkpoint.shear_displacement,
+                                 options_.path)
+                   : fmt::format("interrupted at step {}; its checkpoint could not be written (the last one written, "
+                                 "if any, is in {})",
+                                 checkpoint.steps, options_.path));
 }
 
 }  // namespace rubble

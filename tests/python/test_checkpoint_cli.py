@@ -8,6 +8,7 @@ With real processes and files read back with h5py:
     host, start, speed, threads and the resume record in /meta differ);
   * `kill -9` while checkpoints are written every 0.2 s leaves a complete checkpoint that
     resumes to the same result (the write is atomic);
+  * a checkpoint that cannot be written (no such directory) is a warning, not the end of the run;
   * a checkpoint with a flipped byte, a truncated one, one whose engine_version was changed
     (digest recomputed, so only the version check can refuse it), and a run file with other
     parameters are refused with exit 2 and the reason; --checkpoint-every -1 is refused.
@@ -128,6 +129,17 @@ def test_periodic_checkpoints_are_counted(tmp):
     diffs = differences(os.path.join(SHARED, "reference.h5"), os.path.join(tmp, "run.h5"))
     check(not diffs, "checkpointing changed the run: " + ", ".join(diffs))
     print(f"  {line[0].strip()}", flush=True)
+
+
+def test_a_checkpoint_that_cannot_be_written_does_not_end_the_run(tmp):
+    write_run_toml(tmp)
+    r = sim("shear", "run.toml", "--packing", os.path.join(SHARED, "packing.h5"), "-o", "run.h5", "--checkpoint",
+            os.path.join(tmp, "no-such-directory", "ck.h5"), "--checkpoint-every", "0.2", cwd=tmp)
+    check("could not be written" in r.stderr and "the run goes on" in r.stderr, f"no warning: {r.stderr}")
+    check("could not be written" in r.stdout, f"the summary does not count the failures: {r.stdout}")
+    diffs = differences(os.path.join(SHARED, "reference.h5"), os.path.join(tmp, "run.h5"))
+    check(not diffs, "the run changed: " + ", ".join(diffs))
+    print(f"  {[x for x in r.stdout.splitlines() if 'checkpoints' in x][0].strip()}", flush=True)
 
 
 def rewrite_digest(path):

@@ -144,7 +144,7 @@ def downgrade_to_v1(data_dir, keep=()):
     return stripped
 
 
-SCHEMA = 3  # service/src/store.hpp kSchemaVersion
+SCHEMA = 4  # service/src/store.hpp kSchemaVersion
 
 
 def user_version(data_dir):

@@ -295,7 +295,8 @@ JobOutput Worker::execute_shear(const v1::LeaseResponse& lease, LeaseKeeper& kee
         .every_seconds = options_.checkpoint_seconds,
         .stop = &stop_,
         .prior_wall_time = from ? sj.resume_meta.wall_time : 0.0,
-        .after_write = [&](const std::string& path, const ShearCheckpoint&) { upload_checkpoint(lease, keeper, path); }});
+        .after_write = [&](const std::string& path, const ShearCheckpoint&) { upload_checkpoint(lease, keeper, path); },
+        .on_error = [&](const std::string& m) { spdlog::warn("run {}: {}", id, m); }});
   // With checkpoints a stopping worker ends the run through the checkpointer (a last
   // checkpoint, uploaded, then Error(cancelled)), not through the progress report.
   sj.control.progress = [&](const Progress& p) {
@@ -351,8 +352,13 @@ void Worker::upload_checkpoint(const v1::LeaseResponse& lease, LeaseKeeper& keep
   v1::CheckpointHeader& header = *message.mutable_header();
   header.set_lease_id(lease.lease_id());
   header.set_run_id(job.run_id());
-  header.set_size(fs::file_size(path));
-  header.set_sha256(sha256_file_hex(path));
+  try {
+    header.set_size(fs::file_size(path));
+    header.set_sha256(sha256_file_hex(path));
+  } catch (const std::exception& e) {
+    spdlog::warn("run {}: the checkpoint cannot be read for its upload ({}); the run goes on", id, e.what());
+    return;
+  }
   v1::UploadCheckpointResponse response;
   // One try, bounded: the run goes on whatever happens, and the next checkpoint tries again.
   auto ctx = net::make_context(options_.endpoint, std::chrono::seconds(60));
