@@ -295,9 +295,9 @@ class ShearTest {
                              .upper_flange = static_cast<std::uint32_t>(w[6]), .top = a.real("run.walls_top")};
     t.lid_ = static_cast<int>(w[7]);
     const auto nb = t.world_.boundaries().size();
-    for (std::int64_t b : w)
-      if (b >= static_cast<std::int64_t>(nb))
-        throw Error(ErrorCode::invalid_input, fmt::format("the checkpoint names boundary {} of {}", b, nb));
+    for (std::size_t k = 0; k < w.size(); ++k)
+      if (w[k] >= static_cast<std::int64_t>(nb) || w[k] < (k == 7 ? -1 : 0))  // [7], the lid, may be -1: none
+        throw Error(ErrorCode::invalid_input, fmt::format("the checkpoint names boundary {} of {}", w[k], nb));
     t.porosity_ = a.real("run.packing_porosity");
     const auto phase = a.integer("run.phase");
     if (phase < 0 || phase > static_cast<int>(Phase::shearing))

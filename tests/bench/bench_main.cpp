@@ -42,6 +42,7 @@
 #include <fmt/format.h>
 
 #include "rubble/bed.hpp"
+#include "rubble/checkpointer.hpp"
 #include "rubble/h5io.hpp"
 #include "rubble/params.hpp"
 #include "rubble/rng.hpp"
@@ -397,16 +398,17 @@ Result run_scale(const std::string& name, int target, const Options& opt) {
 
 // --- checkpoint: size and write/read time of a checkpoint at 260, 1 300 and 16 000 blocks -------
 //
-// The world's state of a brick bed in contact (collapsed for a fifth of the scale cases'
-// settling), as a checkpoint file (docs/hdf5-layout.md, "Checkpoint file"): save_state, HDF5
-// write with its digest, fsync and rename; then read back (digest check, decode) and load into a
-// new world, which must step on exactly as the original (state hashes after 20 steps).
+// The world's state of a brick bed settled as the scale cases are, as a checkpoint file
+// (docs/hdf5-layout.md, "Checkpoint file"): save_state, HDF5 write with its digest, fsync and
+// rename; then read back (digest check, decode) and load into a new world, which must step on
+// exactly as the original (state hashes after 20 steps). A shear run's checkpoint adds its
+// series and snapshots so far (small beside the state without snapshots).
 void run_checkpoint_case(const Options& opt) {
   const std::string dir = std::filesystem::temp_directory_path().string();
   for (int n : {260, 1300, 16000}) {
     Result r;
     const std::string name = fmt::format("checkpoint_{}", n);
-    auto world = brick_bed(name, n, opt, 0.2, r);
+    auto world = brick_bed(name, n, opt, 1.0, r);
     world->run(10);
     const std::string path = fmt::format("{}/rubble-bench-checkpoint-{}.h5", dir, n);
     double save_s = 1e30, write_s = 1e30, read_s = 1e30;
@@ -430,12 +432,30 @@ void run_checkpoint_case(const Options& opt) {
     world->run(20);
     copy.run(20);
     const bool same = world->state_hash() == copy.state_hash();
+    // What asking costs: Checkpointer::due() after every step (the default interval of 600 s is
+    // never reached here), against the step itself, in the same run.
+    rubble::Checkpointer::Options every_600s;
+    every_600s.path = path;
+    every_600s.every_seconds = 600.0;
+    rubble::Checkpointer keeper(every_600s);
+    const std::uint64_t calls = 20'000'000;
+    std::uint64_t due = 0;
+    auto t0 = Clock::now();
+    for (std::uint64_t k = 1; k <= calls; ++k) due += keeper.due(k) ? 1 : 0;
+    const double due_ns = 1e9 * seconds_since(t0) / static_cast<double>(calls);
+    const std::uint64_t steps = std::max<std::uint64_t>(20, 2'000'000 / static_cast<std::uint64_t>(n));
+    t0 = Clock::now();
+    world->run(steps);
+    const double step_ns = 1e9 * seconds_since(t0) / static_cast<double>(steps);
     std::filesystem::remove(path);
     std::size_t pairs = world->pairs().size();
     fmt::print("bench case={} particles={} pairs={} bytes={} bytes_per_particle={:.0f} save_ms={:.2f} "
-               "write_ms={:.2f} read_ms={:.2f} resumed_state_equal={}\n",
-               name, world->particle_count(), pairs, bytes, static_cast<double>(bytes) / static_cast<double>(world->particle_count()),
-               1e3 * save_s, 1e3 * write_s, 1e3 * read_s, same ? "yes" : "NO");
+               "write_ms={:.2f} read_ms={:.2f} resumed_state_equal={} due_ns={:.2f} step_ns={:.0f} "
+               "due_over_step={:.2e} write_over_600s={:.2e}\n",
+               name, world->particle_count(), pairs, bytes,
+               static_cast<double>(bytes) / static_cast<double>(world->particle_count()), 1e3 * save_s, 1e3 * write_s,
+               1e3 * read_s, same ? "yes" : "NO", due_ns, step_ns, due_ns / step_ns, (save_s + write_s) / 600.0);
+    if (due != 0) fmt::print(stderr, "[{}] {} checkpoints were due\n", name, due);
   }
 }
 
