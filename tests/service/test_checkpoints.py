@@ -9,7 +9,9 @@ processes on loopback and run files read back with h5py (docs/service.md, "Check
     another run are refused (INVALID_ARGUMENT) with the previous checkpoint kept;
   * the server killed with kill -9 in the middle of a checkpoint upload: after its restart the
     previous checkpoint is intact and the next worker resumes from it;
-  * a finished run's checkpoint is gone (row and file).
+  * a finished run's checkpoint is gone (row and file);
+  * a server that cannot store checkpoints (its directory unwritable) answers UNAVAILABLE and the
+    run goes on to the same result.
 
     /usr/bin/python3 tests/service/test_checkpoints.py --server build/rubble-server \\
         --worker build/rubble-worker --stubs build/proto/python [-k TEST ...]
@@ -147,6 +149,25 @@ def test_kill_9_after_the_second_checkpoint_upload(tmp, servers):
     s.stop()
     s.start()
     assert checkpoint_files(s) == [], checkpoint_files(s)
+
+
+def test_a_server_that_cannot_store_checkpoints_does_not_stop_the_run(tmp, servers):
+    s = svc.new_server(tmp, servers, lease_seconds=LEASE_SECONDS)
+    undo = svc.make_unwritable(os.path.join(s.data_dir, "checkpoints"))
+    try:
+        cid = svc.submit(s, spec()).campaign.id
+        w, log = start_worker(tmp, s, "w1", "--until-drained", "--checkpoint-minutes", "0.004")
+        finish(w, log)
+    finally:
+        undo()
+    text = log_of(log)
+    refused = text.count("the checkpoint could not be uploaded (unavailable")
+    assert refused >= 2, text[-3000:]
+    r = shear_run(s, cid)
+    assert r.state == svc.pb.RUN_STATE_SUCCEEDED and r.attempts == 1 and not r.HasField("checkpoint"), r
+    expect_reference(fetch(s, r.id, os.path.join(tmp, "run.h5")), "checkpoints refused by a full disk")
+    print(f"  {refused} uploads answered UNAVAILABLE (the checkpoint directory unwritable); the run went on to the "
+          "same result", flush=True)
 
 
 def upload_requests(lease, data, sha=None, size=None, chunk=64 * 1024, pause=None):
