@@ -41,6 +41,7 @@ rubble_set_warnings(rubble_analysis)
 add_library(rubble_engine
   src/rng.cpp
   src/polygon.cpp
+  src/polyhedron.cpp
   src/overlap.cpp
   src/world.cpp
   src/world_breakage.cpp
