@@ -11,7 +11,9 @@ processes on loopback and run files read back with h5py (docs/service.md, "Check
     previous checkpoint is intact and the next worker resumes from it;
   * a finished run's checkpoint is gone (row and file);
   * a server that cannot store checkpoints (its directory unwritable) answers UNAVAILABLE and the
-    run goes on to the same result.
+    run goes on to the same result;
+  * a checkpoint the next worker cannot resume (another engine version) is dropped with the
+    reason in the run's history, and the run starts over to the same result.
 
     /usr/bin/python3 tests/service/test_checkpoints.py --server build/rubble-server \\
         --worker build/rubble-worker --stubs build/proto/python [-k TEST ...]
@@ -268,19 +270,65 @@ def test_sigterm_stale_damaged_and_a_server_killed_mid_upload(tmp, servers):
     print(f"  w2 resumed at step {first.steps}: run file identical to the uninterrupted run's", flush=True)
 
 
-def make_foreign_checkpoint(tmp, data):
-    """The checkpoint with other parameters in /meta (a valid file of another run)."""
+def test_a_checkpoint_the_next_worker_cannot_resume_is_dropped_with_the_reason(tmp, servers):
+    """A checkpoint of another engine version (the server stores it: it cannot know which engine
+    the next worker runs) is refused by the worker that leases the run; the worker says why, the
+    server drops it and records the reason, and the run starts from its packing, to the same
+    result."""
+    pb = svc.pb
+    s = svc.new_server(tmp, servers, lease_seconds=LEASE_SECONDS)
+    cid = svc.submit(s, spec()).campaign.id
+    w1, log1 = start_worker(tmp, s, "w1", "--checkpoint-minutes", "10")
+    wait_shearing(s, cid, w1, log1)
+    w1.send_signal(signal.SIGTERM)
+    finish(w1, log1, 60)
+    fake = svc.FakeWorker(s, "fake")
+    lease = fake.lease()
+    assert lease.granted and lease.job.HasField("checkpoint"), lease
+    data = b"".join(c.data for c in s.workers.DownloadCheckpoint(
+        pb.DownloadCheckpointRequest(lease_id=lease.lease_id, run_id=lease.job.run_id), metadata=s.worker_md(),
+        timeout=30))
+    foreign = rewrite_meta(tmp, data, "engine_version", "0.0.1-other")
+    stored = upload(s, lease, foreign).checkpoint
+    fake.release(lease)
+    w2, log2 = start_worker(tmp, s, "w2", "--until-drained", "--checkpoint-minutes", "0")
+    finish(w2, log2)
+    assert "is not resumed" in log_of(log2) and "0.0.1-other" in log_of(log2), log_of(log2)[-2000:]
+    r = shear_run(s, cid)
+    assert r.state == pb.RUN_STATE_SUCCEEDED and r.resumed_steps == 0, r
+    refused = [d for e, d in history(r) if e == "checkpoint_refused"]
+    assert refused and "0.0.1-other" in refused[0] and f"step {stored.steps}" in refused[0], history(r)
+    expect_reference(fetch(s, r.id, os.path.join(tmp, "run.h5")), "a refused checkpoint")
+    print(f"  the worker refused the checkpoint at step {stored.steps} of another engine; history: "
+          f"{refused[0][:120]}...; the run started over to the same result", flush=True)
+
+
+def rewrite_meta(tmp, data, name, value):
+    """The checkpoint with one /meta attribute changed and its digest rewritten."""
     import h5py
-    path = os.path.join(tmp, "foreign.h5")
-    with open(path, "wb") as f:
-        f.write(data)
+    path = _as_file(tmp, data)
     with h5py.File(path, "r+") as f:
-        f["meta"].attrs["parameters"] = f["meta"].attrs["parameters"].replace('"confining_pressure":11030.0',
-                                                                              '"confining_pressure":22060.0')
+        f["meta"].attrs[name] = value
     with open(path, "rb") as f:
         body = f.read()
     digest = hashlib.sha256(body[512:]).hexdigest()
     return f"rubble-checkpoint sha256 {digest}\n".encode().ljust(512, b"\0") + body[512:]
+
+
+def make_foreign_checkpoint(tmp, data):
+    """The checkpoint with other parameters in /meta (a valid file of another run)."""
+    import h5py
+    with h5py.File(_as_file(tmp, data), "r") as f:
+        parameters = f["meta"].attrs["parameters"]
+    return rewrite_meta(tmp, data, "parameters", parameters.replace('"confining_pressure":11030.0',
+                                                                      '"confining_pressure":22060.0'))
+
+
+def _as_file(tmp, data):
+    path = os.path.join(tmp, "as-file.h5")
+    with open(path, "wb") as f:
+        f.write(data)
+    return path
 
 
 def setup(args):
