@@ -136,6 +136,21 @@ ConvexPolyhedron ConvexPolyhedron::convex_hull(const std::vector<Vec3>& points, 
   return ConvexPolyhedron(std::move(faces));
 }
 
+ConvexPolyhedron ConvexPolyhedron::extruded(const ConvexPolygon& base, double z0, double z1, int label) {
+  const int n = base.size();
+  std::vector<Vec3> v;
+  for (int k = 0; k < n; ++k) v.emplace_back(base[k].x(), base[k].y(), z0);
+  for (int k = 0; k < n; ++k) v.emplace_back(base[k].x(), base[k].y(), z1);
+  std::vector<std::vector<int>> faces;
+  std::vector<int> bottom, top;
+  for (int k = n - 1; k >= 0; --k) bottom.push_back(k);  // seen from below: clockwise from above
+  for (int k = 0; k < n; ++k) top.push_back(n + k);
+  faces.push_back(bottom);
+  faces.push_back(top);
+  for (int k = 0; k < n; ++k) faces.push_back({k, (k + 1) % n, n + (k + 1) % n, n + k});
+  return from_indices(v, faces, label);
+}
+
 std::vector<Vec3> ConvexPolyhedron::corner_points() const {
   std::vector<Vec3> out;
   for (const PolyFace& f : faces_) out.insert(out.end(), f.vertices.begin(), f.vertices.end());
@@ -331,6 +346,87 @@ Overlap3 overlap(const ConvexPolyhedron& a, const ConvexPolyhedron& b) {
   if (o.contact_area > 0.0) o.normal = o.gradient / o.contact_area;
   o.region = std::move(region);
   return o;
+}
+
+// ---- breakage in 3D ------------------------------------------------------------------------
+
+BasePlane BasePlane::from_normal(const Vec3& e_b) {
+  BasePlane b;
+  b.normal = e_b.normalized();
+  const Vec3 seed = std::abs(b.normal.x()) < 0.9 ? Vec3::UnitX() : Vec3::UnitY();
+  b.u = (seed - seed.dot(b.normal) * b.normal).normalized();
+  b.v = b.normal.cross(b.u);
+  return b;
+}
+
+Vec3 largest_face_normal(const ConvexPolyhedron& p) {
+  Vec3 best = Vec3::UnitZ();
+  double largest = -1.0;
+  for (const PolyFace& f : p.faces()) {
+    const Vec3 a = area_vector(f);
+    if (a.norm() > largest * (1.0 + 1e-12)) {
+      largest = a.norm();
+      best = a / a.norm();
+    }
+  }
+  return best;
+}
+
+ConvexPolygon project_outline(const ConvexPolyhedron& p, const BasePlane& base) {
+  // Corners that project onto one point to round-off (the two ends of an edge along e_b) and
+  // hull vertices that are collinear to round-off (a face seen edge-on) are not vertices of Ω:
+  // they are dropped, within 1e-12 of the body's size, so that a turned prism projects onto its
+  // own polygon.
+  const std::vector<Vec3> corners = p.corner_points();
+  const double tol = 1e-12 * scale_of(corners);
+  std::vector<Vec2> points;
+  for (const Vec3& x : corners) {
+    const Vec2 q = base.coordinates(x);
+    bool seen = false;
+    for (const Vec2& r : points)
+      if ((q - r).norm() <= tol) {
+        seen = true;
+        break;
+      }
+    if (!seen) points.push_back(q);
+  }
+  ConvexPolygon hull = convex_hull(std::move(points));
+  for (bool changed = true; changed && hull.size() > 3;) {
+    changed = false;
+    for (int k = 0; k < hull.size(); ++k) {
+      const Vec2& a = hull[(k + hull.size() - 1) % hull.size()];
+      const Vec2& b = hull[k];
+      const Vec2& c = hull[(k + 1) % hull.size()];
+      const Vec2 e = c - a;
+      if (std::abs(e.x() * (b - a).y() - e.y() * (b - a).x()) <= tol * e.norm()) {
+        ConvexPolygon kept;
+        for (int j = 0; j < hull.size(); ++j)
+          if (j != k) kept.push_back(hull[j]);
+        hull = kept;
+        changed = true;
+        break;
+      }
+    }
+  }
+  return hull;
+}
+
+double mean_thickness(const ConvexPolyhedron& p, const BasePlane& base) {
+  return mass_properties(p).volume / area(project_outline(p, base));
+}
+
+std::optional<std::pair<ConvexPolyhedron, ConvexPolyhedron>> split_perpendicular(const ConvexPolyhedron& p,
+                                                                                 const BasePlane& base, const Vec2& a,
+                                                                                 const Vec2& c, int cut_label) {
+  // The plane contains the trace's direction D and e_b; left of a -> c (seen from +e_b) is the
+  // side of e_b × D.
+  const Vec3 d = base.direction(c - a).normalized();
+  const Vec3 left = base.normal.cross(d);
+  const Vec3 point = base.direction(a);  // any point of the plane: a in the base plane's span
+  const ConvexPolyhedron l = clip(p, Plane3{-left, -left.dot(point)}, cut_label);
+  const ConvexPolyhedron r = clip(p, Plane3{left, left.dot(point)}, cut_label);
+  if (l.empty() || r.empty()) return std::nullopt;
+  return std::make_pair(l, r);
 }
 
 }  // namespace rubble

@@ -16,6 +16,7 @@
 #include <Eigen/Geometry>
 
 #include "expect_error.hpp"
+#include "rubble/breakage.hpp"
 #include "rubble/polyhedron.hpp"
 #include "rubble/rigid_rotation.hpp"
 
@@ -306,4 +307,137 @@ TEST(RigidRotation, TumblingFreeBlockConservesAngularMomentumAndEnergy) {
   std::printf("tumbling block: %d flips of the intermediate axis in 200 s; worst energy error %.2e (dt = 1 ms), "
               "%.2e (0.5 ms)\n",
               flips / 2, coarse, fine);
+}
+
+// ---- breakage in 3D: base plane, projection, split -------------------------------------------
+
+namespace {
+
+constexpr double kW = 0.06, kH = 0.04, kT = 0.04;  // the study's large block, m
+constexpr double kC = 250.0e3, kMu = 0.75;
+
+BreakageParams hand_case_params(double mesh_spacing) {
+  BreakageParams p;
+  p.internal_cohesion = kC;
+  p.internal_friction = kMu;
+  p.mesh_spacing = mesh_spacing;
+  return p;
+}
+
+// The loads of a hand case of prism mode (tests/unit/test_breakage.cpp), on the extruded block
+// moved by (r, t): 3D points at depth z inside the block and 3D forces with an out-of-plane part,
+// projected back onto the base plane e_b = r z. Returns the critical scale of the loads from the
+// projected search: at c = 0, F is homogeneous of degree one in the loads, so the search's F at
+// unit scale is g_max and s* = c / g_max (as test_breakage.cpp's critical_scale).
+double projected_critical_scale(const std::vector<std::pair<Vec2, Vec2>>& loads, double mesh_spacing, const Mat3& r,
+                                const Vec3& t) {
+  const ConvexPolyhedron block =
+      ConvexPolyhedron::extruded(ConvexPolygon::rectangle(kW, kH), -0.5 * kT, 0.5 * kT).transformed(r, t);
+  const BasePlane base = BasePlane::from_normal(r * Vec3::UnitZ());
+  const ConvexPolygon omega = project_outline(block, base);
+  const double thickness = mean_thickness(block, base);
+  EXPECT_NEAR(thickness, kT, 1e-12 * kT);
+  EXPECT_NEAR(area(omega), kW * kH, 1e-12 * kW * kH);
+  std::vector<Load> projected;
+  int id = 0;
+  for (const auto& [point, force] : loads) {
+    const Vec3 x = r * Vec3(point.x(), point.y(), 0.3 * kT * (id % 2 == 0 ? 1.0 : -1.0)) + t;
+    const Vec3 f = r * Vec3(force.x(), force.y(), 5.0);  // bending: ignored by the projection
+    projected.push_back(Load{base.coordinates(x), base.in_plane(f), id++});
+  }
+  BreakageParams p = hand_case_params(mesh_spacing);
+  p.internal_cohesion = 0.0;
+  const FailureSearch s = find_failure_plane(omega, thickness, projected, p);
+  EXPECT_TRUE(s.best.has_value()) << "evaluated " << s.evaluated << " skipped " << s.skipped << " max F "
+                                  << s.max_failure << " rejected " << s.rejected << " slivers " << s.slivers
+                                  << " thickness " << thickness << " omega " << omega.size();
+  return s.best ? kC / s.best->failure : 0.0;
+}
+
+}  // namespace
+
+TEST(PolyhedronBreakage, HandCasesOfPrismModeExtrudedGiveTheSameCriticalLoads) {
+  // The three closed forms of test_breakage.cpp: shear between offset loads, P* = 2 c h t /
+  // (1 + sqrt(1 + μ²)); compression between plates on a w/20 mesh, Q* = c t (h² + δ²) / (h − μ δ)
+  // with δ = 1 mm; three-point bending, P* = 39/20 of the shear case. The block is extruded,
+  // turned and moved to an arbitrary pose, its loads given in 3D with an out-of-plane part.
+  std::mt19937_64 rng(3);
+  const double shear = 2.0 * kC * kH * kT / (1.0 + std::sqrt(1.0 + kMu * kMu));
+  const double compression = kC * kT * (kH * kH + 1e-6) / (kH - kMu * 0.001);
+  const std::vector<std::pair<Vec2, Vec2>> shear_loads = {{{-0.020, 0.020}, {0.0, -1.0}}, {{0.011, -0.020}, {0.0, 1.0}}};
+  const std::vector<std::pair<Vec2, Vec2>> plates = {{{0.001, 0.020}, {0.0, -1.0}}, {{0.001, -0.020}, {0.0, 1.0}}};
+  const std::vector<std::pair<Vec2, Vec2>> bending = {{{0.0, 0.02}, {0.0, -1.0}},
+                                                      {{-0.019, -0.02}, {0.0, 20.0 / 39.0}},
+                                                      {{0.020, -0.02}, {0.0, 19.0 / 39.0}}};
+  for (int k = 0; k < 5; ++k) {
+    const Mat3 r = k == 0 ? Mat3::Identity() : random_rotation(rng);
+    const Vec3 t = k == 0 ? Vec3::Zero() : Vec3(0.7, -1.2, 0.4);
+    EXPECT_NEAR(projected_critical_scale(shear_loads, 1.0 / 18.0, r, t), shear, 1e-9 * shear) << k;
+    EXPECT_NEAR(projected_critical_scale(plates, 1.0 / 20.0, r, t), compression, 1e-9 * compression) << k;
+    EXPECT_NEAR(projected_critical_scale(bending, 1.0 / 18.0, r, t), shear * 39.0 / 20.0, 1e-9 * shear) << k;
+  }
+}
+
+TEST(PolyhedronBreakage, SplitsConserveVolumeAndMomentAndCutPerpendicularToTheBasePlane) {
+  // Thousands of random splits of random hulls by random planes perpendicular to random base
+  // planes: the volumes and first moments of the two parts add up to the parent's (1e-12
+  // relative), each part lies on its side, and the cut faces are perpendicular to the base plane.
+  std::mt19937_64 rng(17);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  int splits = 0;
+  for (int k = 0; k < 2000; ++k) {
+    const auto pts = random_points(rng, 8 + k % 9, Vec3(0.1, 0.2, -0.3), 0.06);
+    const ConvexPolyhedron p = ConvexPolyhedron::convex_hull(pts);
+    const MassProperties3 m = mass_properties(p);
+    const BasePlane base = BasePlane::from_normal(k % 3 == 0 ? largest_face_normal(p) : Vec3(u(rng), u(rng), u(rng)));
+    const Vec2 a = base.coordinates(m.centroid) + 0.01 * Vec2(u(rng), u(rng));
+    const Vec2 c = a + Vec2(u(rng), u(rng));
+    const auto parts = split_perpendicular(p, base, a, c);
+    if (!parts) continue;
+    ++splits;
+    const MassProperties3 l = mass_properties(parts->first), r = mass_properties(parts->second);
+    EXPECT_NEAR(l.volume + r.volume, m.volume, 1e-12 * m.volume) << k;
+    EXPECT_LT((l.volume * l.centroid + r.volume * r.centroid - m.volume * m.centroid).norm(), 1e-12 * m.volume) << k;
+    const Vec2 d = (c - a).normalized();
+    for (const auto& [part, sign] : {std::pair{&parts->first, 1.0}, std::pair{&parts->second, -1.0}}) {
+      for (const PolyFace& f : part->faces()) {
+        for (const Vec3& x : f.vertices) {
+          const Vec2 q = base.coordinates(x) - a;
+          EXPECT_GE(sign * (d.x() * q.y() - d.y() * q.x()), -1e-12) << k;  // left / right of a -> c
+        }
+        if (f.label != 2) continue;
+        EXPECT_LT(std::abs(area_vector(f).normalized().dot(base.normal)), 1e-12) << k;
+      }
+    }
+  }
+  EXPECT_GT(splits, 1900);
+}
+
+TEST(PolyhedronBreakage, AThickBlockBreaksAlongAPlanePerpendicularToItsBasePlane) {
+  // A block three times as thick as the box plane's slice (0.12 m along z), loaded as in the
+  // shear hand case: its failure trace from the projected search, the split through it: both
+  // cut faces are perpendicular to e_b = z and span the whole thickness.
+  const ConvexPolyhedron block = ConvexPolyhedron::extruded(ConvexPolygon::rectangle(kW, kH), -0.06, 0.06);
+  const BasePlane base = BasePlane::from_normal(Vec3::UnitZ());
+  const double thickness = mean_thickness(block, base);
+  EXPECT_NEAR(thickness, 0.12, 1e-15);
+  const double scale = 1.001 * 3.0 * 2.0 * kC * kH * kT / (1.0 + std::sqrt(1.0 + kMu * kMu));  // 3x thicker
+  const std::vector<Load> loads = {{{-0.020, 0.020}, {0.0, -scale}, 0}, {{0.011, -0.020}, {0.0, scale}, 1}};
+  const FailureSearch s = find_failure_plane(project_outline(block, base), thickness, loads, hand_case_params(1.0 / 18.0));
+  ASSERT_TRUE(s.best.has_value());
+  const auto parts = split_perpendicular(block, base, s.best->origin, s.best->end);
+  ASSERT_TRUE(parts.has_value());
+  for (const ConvexPolyhedron* part : {&parts->first, &parts->second}) {
+    int cuts = 0;
+    for (const PolyFace& f : part->faces()) {
+      if (f.label != 2) continue;
+      ++cuts;
+      EXPECT_LT(std::abs(area_vector(f).normalized().z()), 1e-15);
+      const Aabb3 b = ConvexPolyhedron({f}).bounds();
+      EXPECT_NEAR(b.hi.z() - b.lo.z(), 0.12, 1e-15);
+    }
+    EXPECT_EQ(cuts, 1);
+  }
+  const double v = mass_properties(block).volume;
+  EXPECT_NEAR(mass_properties(parts->first).volume + mass_properties(parts->second).volume, v, 1e-14 * v);
 }

@@ -18,11 +18,15 @@
 // S_n = ∫_{∂A ∩ B} n_A dA (the flux through A's boundary as it moves); A_c = |S_n| and
 // n = S_n / A_c, pointing from A into B.
 #include <array>
+#include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
+
+#include "rubble/polygon.hpp"
 
 namespace rubble {
 
@@ -61,6 +65,9 @@ class ConvexPolyhedron {
   static ConvexPolyhedron tetrahedron(const Vec3& a, const Vec3& b, const Vec3& c, const Vec3& d, int label = 0);
   // The convex hull of points (CGAL's convex_hull_3; coplanar hull faces merged into one face).
   static ConvexPolyhedron convex_hull(const std::vector<Vec3>& points, int label = 0);
+  // The prism of a counter-clockwise polygon of the x-y plane between z0 < z1 (a block of prism
+  // mode, extruded).
+  static ConvexPolyhedron extruded(const ConvexPolygon& base, double z0, double z1, int label = 0);
 
   const std::vector<PolyFace>& faces() const noexcept { return faces_; }
   bool empty() const noexcept { return faces_.empty(); }
@@ -104,5 +111,35 @@ struct Overlap3 {
   ConvexPolyhedron region;         // I = a ∩ b, faces labelled 0 (from a) and 1 (from b)
 };
 Overlap3 overlap(const ConvexPolyhedron& a, const ConvexPolyhedron& b);
+
+// ---- breakage in 3D (docs/model.md, "Breakage": base plane and projection) -----------------
+// Failure planes are perpendicular to a base plane of unit normal e_b; the body's boundary and
+// its loads are projected onto it and the search of prism mode (rubble/breakage.hpp) runs on the
+// projected outline Ω with the mean thickness t̄ = V / area(Ω). A BasePlane carries e_b and an
+// in-plane basis (u, v), u × v = e_b, in which 2D coordinates are taken; for e_b = z it is
+// (x, y), so that an extruded prism-mode block projects onto its own polygon.
+struct BasePlane {
+  Vec3 normal = Vec3::UnitZ();
+  Vec3 u = Vec3::UnitX();
+  Vec3 v = Vec3::UnitY();
+  static BasePlane from_normal(const Vec3& e_b);
+  Vec2 coordinates(const Vec3& x) const noexcept { return {u.dot(x), v.dot(x)}; }
+  // The projection f* = f − (f · e_b) e_b, in (u, v).
+  Vec2 in_plane(const Vec3& f) const noexcept { return {u.dot(f), v.dot(f)}; }
+  Vec3 direction(const Vec2& d) const noexcept { return d.x() * u + d.y() * v; }
+};
+// The default base plane of a block: the outward normal of its largest face (the first of
+// equal ones; docs/model.md).
+Vec3 largest_face_normal(const ConvexPolyhedron& p);
+// Ω: the convex hull of the projected corners, counter-clockwise seen from +e_b.
+ConvexPolygon project_outline(const ConvexPolyhedron& p, const BasePlane& base);
+// t̄ = V / area(Ω), m.
+double mean_thickness(const ConvexPolyhedron& p, const BasePlane& base);
+// The split by the plane through the trace a -> c (2D, in the base plane's coordinates) and
+// perpendicular to the base plane: (the part left of a -> c, the part right of it), each cut
+// face labelled `cut_label`; nullopt when the plane misses the body (a part would be empty).
+std::optional<std::pair<ConvexPolyhedron, ConvexPolyhedron>> split_perpendicular(const ConvexPolyhedron& p,
+                                                                                 const BasePlane& base, const Vec2& a,
+                                                                                 const Vec2& c, int cut_label = 2);
 
 }  // namespace rubble
