@@ -42,6 +42,7 @@ add_library(rubble_engine
   src/rng.cpp
   src/polygon.cpp
   src/polyhedron.cpp
+  src/polyhedron_mode.cpp
   src/overlap.cpp
   src/world.cpp
   src/world_breakage.cpp

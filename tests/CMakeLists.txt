@@ -15,6 +15,7 @@ rubble_add_test(test_geometry    LABELS unit         SOURCES unit/test_geometry.
 # Polyhedron mode's geometry (issue 15): CGAL's exact intersection is the oracle.
 rubble_add_test(test_polyhedron  LABELS unit         SOURCES unit/test_polyhedron.cpp)
 target_link_libraries(test_polyhedron PRIVATE CGAL::CGAL)
+rubble_add_test(test_polyhedron_world LABELS unit verification SOURCES unit/test_polyhedron_world.cpp)
 rubble_add_test(test_contact_law LABELS unit         SOURCES unit/test_contact_law.cpp)
 rubble_add_test(test_verification LABELS verification SOURCES unit/test_verification.cpp)
 rubble_add_test(test_world       LABELS unit         SOURCES unit/test_world.cpp)

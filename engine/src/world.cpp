@@ -10,6 +10,7 @@
 #include <fmt/format.h>
 
 #include "rubble/error.hpp"
+#include "rubble/polyhedron_mode.hpp"
 #include "parallel.hpp"
 
 namespace rubble {
@@ -36,6 +37,7 @@ std::size_t bytes_of(const std::vector<T>& v) noexcept {
 template <class Mode>
 World<Mode>::World(const EngineParams& params) : params_(params) {
   validate(params_);
+  gravity_ = Mode::lift(params_.gravity);
   breakage_.internal_cohesion = std::numeric_limits<double>::infinity();
   particle_material_ = params_.particle_material();
   wall_material_ = params_.wall_material();
@@ -64,17 +66,17 @@ std::uint32_t World<Mode>::add_particle(const Shape& world_shape, double thickne
 template <class Mode>
 void World<Mode>::grow_particle_arrays(double thickness) {
   position_.emplace_back();
-  orientation_.emplace_back();
-  velocity_.emplace_back();
-  angular_velocity_.emplace_back();
+  orientation_.push_back(Mode::identity());
+  velocity_.push_back(Mode::zero());
+  angular_velocity_.push_back(Mode::no_spin());
   force_.push_back(Mode::zero());
-  torque_.push_back({});
+  torque_.push_back(Mode::no_torque());
   mass_.emplace_back();
   inv_mass_.emplace_back();
   gravity_scale_.push_back(1.0);
   original_width_.push_back(0.0);
-  inertia_.emplace_back();
-  inv_inertia_.emplace_back();
+  inertia_.push_back(zero_of<typename Mode::Inertia>());
+  inv_inertia_.push_back(zero_of<typename Mode::Inertia>());
   thickness_.push_back(thickness);
   length_scale_.emplace_back();
   radius_.emplace_back();
@@ -82,27 +84,29 @@ void World<Mode>::grow_particle_arrays(double thickness) {
   body_shape_.emplace_back();
   world_shape_.emplace_back();
   box_.emplace_back();
-  ref_position_.emplace_back();
-  ref_orientation_.emplace_back();
+  ref_position_.push_back(Mode::zero());
+  ref_orientation_.push_back(Mode::identity());
   id_.emplace_back();
   generation_.emplace_back();
 }
 
-// (Re)defines particle i from a shape in world coordinates: body frame at its centroid,
-// orientation zero, a new id. The mass is given so that a split can conserve it exactly.
+// (Re)defines particle i from a shape in world coordinates: body frame at its centroid (in 3D
+// along its principal axes), a new id. The mass is given so that a split can conserve it exactly.
 template <class Mode>
 void World<Mode>::set_particle_shape(std::uint32_t i, const Shape& world_shape, const Vec& velocity,
                                      AngularVelocity angular_velocity, double mass, int generation) {
-  const Vec c = Mode::centroid(world_shape);
-  const Shape body = Mode::translated(world_shape, -c);
+  Vec c = Mode::zero();
+  Orientation q = Mode::identity();
+  const Shape body = Mode::body_frame(world_shape, c, q);
   position_[i] = c;
-  orientation_[i] = Orientation{};
+  orientation_[i] = q;
+  thickness_[i] = Mode::thickness(world_shape, thickness_[i]);
   velocity_[i] = velocity;
   angular_velocity_[i] = angular_velocity;
   mass_[i] = mass;
   inv_mass_[i] = 1.0 / mass;
   inertia_[i] = Mode::inertia(body, mass);
-  inv_inertia_[i] = 1.0 / inertia_[i];
+  inv_inertia_[i] = Mode::inverse(inertia_[i]);
   length_scale_[i] = Mode::length_scale(body);
   radius_[i] = Mode::radius(body);
   longest_edge_[i] = Mode::longest_edge(body);
@@ -110,7 +114,7 @@ void World<Mode>::set_particle_shape(std::uint32_t i, const Shape& world_shape, 
   world_shape_[i] = world_shape;
   box_[i] = Mode::bounds(world_shape);
   ref_position_[i] = c;
-  ref_orientation_[i] = Orientation{};
+  ref_orientation_[i] = q;
   id_[i] = next_id_++;
   generation_[i] = generation;
 }
@@ -124,7 +128,7 @@ std::uint32_t World<Mode>::add_boundary(Boundary<Mode> b, const Shape& world_sha
   b.world_shape = world_shape;
   b.box = Mode::bounds(world_shape);
   boundary_ref_position_.push_back(c);
-  boundary_ref_orientation_.push_back(Orientation{});
+  boundary_ref_orientation_.push_back(Mode::identity());
   boundary_radius_.push_back(Mode::radius(b.shape));
   boundaries_.push_back(std::move(b));
   rebuild_requested_ = true;
@@ -203,7 +207,7 @@ void World<Mode>::set_lid_rotation_free(std::uint32_t k, bool free) {
   if (b.kind != BoundaryKind::lid)
     throw Error(ErrorCode::invalid_input, fmt::format("boundary '{}' is not a lid", b.name));
   b.rotation_free = free;
-  if (!free) b.angular_velocity = {};
+  if (!free) b.angular_velocity = Mode::no_spin();
 }
 
 template <class Mode>
@@ -227,7 +231,8 @@ void World<Mode>::set_global_damping(double rate) {
 template <class Mode>
 void World<Mode>::set_gravity(const Vec& g) {
   for (int d = 0; d < Mode::dim; ++d) require_range(fmt::format("gravity[{}]", d), g[d], "m/s^2", -1.0e3, 1.0e3);
-  params_.gravity = g;
+  gravity_ = g;
+  params_.gravity = g.template head<2>();
 }
 
 template <class Mode>
@@ -327,16 +332,16 @@ typename World<Mode>::Vec World<Mode>::boundary_velocity(const Boundary<Mode>& b
 template <class Mode>
 void World<Mode>::kick(double h) {
   const int n = static_cast<int>(position_.size());
-  const Vec g = params_.gravity;
+  const Vec g = gravity_;
   parallel_for(n, params_.threads, params_.parallel_min_items, [&](int i) {
     velocity_[i] += h * (force_[i] * inv_mass_[i] + g * gravity_scale_[i]);
-    angular_velocity_[i] += h * torque_[i] * inv_inertia_[i];
+    Mode::kick_rotation(angular_velocity_[i], torque_[i], inv_inertia_[i], orientation_[i], h);
   });
   for (Boundary<Mode>& b : boundaries_) {
     if (b.kind != BoundaryKind::lid) continue;
     // Free in y and rotation; the external force is the load N straight down (own weight included).
     b.velocity.y() += h * (b.contact_force.y() - b.load) / b.mass;
-    if (b.rotation_free) b.angular_velocity += h * b.contact_torque / b.inertia;
+    if (b.rotation_free) Mode::kick_lid_rotation(b.angular_velocity, b.contact_torque, b.inertia, h);
   }
 }
 
@@ -346,7 +351,7 @@ void World<Mode>::drift(double dt) {
   // Drift and place each particle in one pass over its data.
   parallel_for(n, params_.threads, params_.parallel_min_items, [&](int i) {
     position_[i] += dt * velocity_[i];
-    orientation_[i] = Mode::advance(orientation_[i], angular_velocity_[i], dt);
+    Mode::drift_rotation(orientation_[i], angular_velocity_[i], inertia_[i], inv_inertia_[i], dt);
     Mode::place(body_shape_[i], position_[i], orientation_[i], world_shape_[i]);
     box_[i] = Mode::bounds(world_shape_[i]);
   });
@@ -537,10 +542,10 @@ template <class Mode>
 void World<Mode>::accumulate_forces() {
   const std::size_t n = position_.size();
   std::fill(force_.begin(), force_.end(), Mode::zero());
-  std::fill(torque_.begin(), torque_.end(), typename Mode::Torque{});
+  std::fill(torque_.begin(), torque_.end(), Mode::no_torque());
   for (Boundary<Mode>& b : boundaries_) {
     b.contact_force = Mode::zero();
-    b.contact_torque = {};
+    b.contact_torque = Mode::no_torque();
     b.contacts = 0;
   }
   // Fixed order: the sorted pair list.
@@ -574,7 +579,7 @@ void World<Mode>::accumulate_forces() {
     const double c = params_.global_damping;
     for (std::size_t i = 0; i < n; ++i) {
       force_[i] -= (c * mass_[i]) * velocity_[i];
-      torque_[i] -= (c * inertia_[i]) * angular_velocity_[i];
+      torque_[i] -= Mode::damping_torque(c, inertia_[i], orientation_[i], angular_velocity_[i]);
     }
   }
 }
@@ -599,7 +604,7 @@ template <class Mode>
 double World<Mode>::kinetic_energy() const {
   double e = 0.0;
   for (std::size_t i = 0; i < position_.size(); ++i) {
-    e += 0.5 * mass_[i] * velocity_[i].squaredNorm() + Mode::rotational_energy(inertia_[i], angular_velocity_[i]);
+    e += 0.5 * mass_[i] * velocity_[i].squaredNorm() + Mode::rotational_energy(inertia_[i], orientation_[i], angular_velocity_[i]);
   }
   return e;
 }
@@ -608,7 +613,7 @@ template <class Mode>
 double World<Mode>::potential_energy() const {
   double e = 0.0;
   for (std::size_t i = 0; i < position_.size(); ++i)
-    e -= mass_[i] * gravity_scale_[i] * params_.gravity.dot(position_[i]);
+    e -= mass_[i] * gravity_scale_[i] * gravity_.dot(position_[i]);
   return e;
 }
 
@@ -653,5 +658,6 @@ std::size_t World<Mode>::memory_bytes() const {
 }
 
 template class World<PrismMode>;
+template class World<PolyhedronMode>;
 
 }  // namespace rubble

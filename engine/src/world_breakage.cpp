@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "parallel.hpp"
+#include "rubble/polyhedron_mode.hpp"
 #include "rubble/world.hpp"
 
 namespace rubble {
@@ -90,7 +91,7 @@ void World<Mode>::breakage_pass() {
         return;
       }
     }
-    thread_local std::vector<Load> loads;
+    thread_local std::vector<typename Mode::Load> loads;
     loads.clear();
     for (std::uint32_t k = begin; k < end; ++k) {
       const ContactPair<Mode>& p = pairs_[incidence_[k]];
@@ -99,8 +100,13 @@ void World<Mode>::breakage_pass() {
     }
     std::uint64_t dt_refusals = 0;
     const double t = thickness_[i];
-    auto admissible = [&](const Shape& a, const Shape& b) {
-      if (critical_time_step_of(a, t) < min_dt || critical_time_step_of(b, t) < min_dt) {
+    // The search's fragments are outlines in the base plane (in prism mode, the fragments
+    // themselves): their time step is that of a prism of the particle's (mean) thickness.
+    auto outline_step = [&](const ConvexPolygon& s) {
+      return PrismMode::critical_time_step(params_, s, t, PrismMode::mass(s, t, params_.density));
+    };
+    auto admissible = [&](const ConvexPolygon& a, const ConvexPolygon& b) {
+      if (outline_step(a) < min_dt || outline_step(b) < min_dt) {
         ++dt_refusals;
         return false;
       }
@@ -141,12 +147,14 @@ void World<Mode>::breakage_pass() {
   bool any = false;
   for (const Failure& f : failures) {
     const std::uint32_t i = f.particle;
-    if (!f.search.best || !f.search.fragments) {
+    std::optional<std::pair<Shape, Shape>> parts;
+    if (f.search.best && f.search.fragments) parts = Mode::fragments(world_shape_[i], f.search);
+    if (!parts) {
       ++breakage_counters_.refused_failures;
       continue;
     }
     const CandidatePlane& c = *f.search.best;
-    const auto& [left, right] = *f.search.fragments;
+    const auto& [left, right] = *parts;
     // Fragment [0] (kept at index i) is the critical part: the one the failure was evaluated on.
     const Shape& keep = c.side > 0 ? left : right;
     const Shape& other = c.side > 0 ? right : left;
@@ -155,15 +163,15 @@ void World<Mode>::breakage_pass() {
     e.shear_displacement = shear_displacement_;
     e.parent_id = id_[i];
     e.parent_generation = generation_[i];
-    e.plane_point = c.origin;
-    e.plane_end = c.end;
-    e.plane_normal = c.fragment_normal();
+    e.plane_point = Mode::lift_point(world_shape_[i], c.origin);
+    e.plane_end = Mode::lift_point(world_shape_[i], c.end);
+    e.plane_normal = Mode::lift_direction(world_shape_[i], c.fragment_normal());
     e.shear_stress = c.shear_stress;
     e.normal_stress = c.normal_stress;
     e.failure = c.failure;
     e.contact_particle = f.contact_particle;
     e.contact_boundary = f.contact_boundary;
-    if (!apply_split(i, keep, other, c.origin, c.end)) continue;
+    if (!apply_split(i, keep, other, e.plane_point, e.plane_end)) continue;
     e.fragment_ids[0] = id_[i];
     e.fragment_ids[1] = id_.back();
     events_.push_back(e);
@@ -207,12 +215,12 @@ bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& a
   fit_fragment_to_time_step(j);
 
   // Contacts: those whose point lies on the appended fragment's side of the cut move to it.
-  const double side_append = Mode::side(a, b, c_append);
+  const double side_append = Mode::side(keep, a, b, c_append);
   for (ContactPair<Mode>& p : pairs_) {
     const bool involves = p.i == i || (!p.with_boundary() && p.j == i);
     if (!involves) continue;
     if (!p.active) continue;  // candidates without contact are found again by the rebuild
-    const double s = Mode::side(a, b, p.point);
+    const double s = Mode::side(keep, a, b, p.point);
     if (s * side_append <= 0.0) continue;  // on the kept side (or on the cut: kept)
     if (p.with_boundary()) {
       p.i = j;
@@ -251,7 +259,7 @@ void World<Mode>::fit_fragment_to_time_step(std::uint32_t i) {
     mass_[i] += added;
     inv_mass_[i] = 1.0 / mass_[i];
     inertia_[i] *= factor;
-    inv_inertia_[i] = 1.0 / inertia_[i];
+    inv_inertia_[i] = Mode::inverse(inertia_[i]);
     gravity_scale_[i] /= factor;
   }
 }
@@ -261,5 +269,10 @@ template bool World<PrismMode>::split_particle(std::uint32_t, const Vec2&, const
 template bool World<PrismMode>::apply_split(std::uint32_t, const ConvexPolygon&, const ConvexPolygon&, const Vec2&,
                                             const Vec2&);
 template void World<PrismMode>::fit_fragment_to_time_step(std::uint32_t);
+template void World<PolyhedronMode>::breakage_pass();
+template bool World<PolyhedronMode>::split_particle(std::uint32_t, const Vec3&, const Vec3&);
+template bool World<PolyhedronMode>::apply_split(std::uint32_t, const Polytope&, const Polytope&, const Vec3&,
+                                                 const Vec3&);
+template void World<PolyhedronMode>::fit_fragment_to_time_step(std::uint32_t);
 
 }  // namespace rubble

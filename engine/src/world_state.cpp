@@ -202,6 +202,7 @@ void World<Mode>::load_state(const StateArchive& a) {
     const auto g = a.rows<Vec>("world.gravity");
     a.require_rows("world.gravity", 1, g.size());
     params_.gravity = g[0];
+    gravity_ = g[0];
   }
   shear_displacement_ = a.real("world.shear_displacement");
   {

@@ -11,6 +11,9 @@
 //                          loaded into a world with 1 or 2 threads and timed undamped. Both
 //                          thread counts time the same state; the engine is bit-identical across
 //                          thread counts, so the state hashes after the timed steps agree.
+//   bed260_poly_t1         the same settled specimen in polyhedron mode (each block extruded to a
+//                          polyhedron, front and back walls at the block thickness), 1 thread;
+//                          with bed260_t1 in the same run: the cost ratio polyhedron / prism
 //   checkpoint             size, write and read time of a checkpoint of brick beds of 260, 1 300
 //                          and 16 000 blocks (docs/hdf5-layout.md, "Checkpoint file")
 //   scale_250 ... 16000    jittered brick beds (3 degrees, 1 mm gaps) of exactly N blocks, about
@@ -45,6 +48,7 @@
 #include "rubble/checkpointer.hpp"
 #include "rubble/h5io.hpp"
 #include "rubble/params.hpp"
+#include "rubble/polyhedron_mode.hpp"
 #include "rubble/rng.hpp"
 #include "rubble/world.hpp"
 
@@ -108,7 +112,8 @@ struct Result {
 
 // Times `steps` steps of an already settled world, in chunks, stopping early (and saying so in
 // the step count) if the timed steps take longer than `max_seconds`.
-void time_steps(PrismWorld& world, std::uint64_t steps, double max_seconds, Result& r) {
+template <class W>
+void time_steps(W& world, std::uint64_t steps, double max_seconds, Result& r) {
   const std::size_t n = world.particle_count();
   r.particles = n;
   r.ke_per_particle = world.kinetic_energy() / static_cast<double>(std::max<std::size_t>(1, n));
@@ -243,6 +248,56 @@ Result run_bed260(const std::string& name, int threads, const Options& opt) {
   const std::uint64_t steps = scaled(40000, opt.steps_scale, 100);
   fmt::print(stderr, "[{}] timing {} steps...\n", name, steps);
   time_steps(world, steps, opt.max_seconds, r);
+  return r;
+}
+
+// --- bed260_poly_t1: the same settled bed in polyhedron mode ---------------------------------
+//
+// The settled specimen of bed260, each block extruded to a polyhedron over [0, t], the box's
+// walls extruded past it, front and back walls at z = 0 and z = t (the pseudo-2D box), loaded
+// and timed exactly like bed260_t1 on one thread.
+Result run_bed260_poly(const std::string& name, const Options& opt) {
+  using rubble::Vec3;
+  const Snapshot& snap = specimen(opt);
+  Result r;
+  r.name = name;
+  r.threads = 1;
+  r.settle_steps = snap.settle_steps;
+  r.settle_seconds = snap.settle_seconds;
+  r.settled = snap.settled;
+  rubble::EngineParams params;
+  params.threads = 1;
+  params.time_step = 5.0e-6;
+  rubble::World<rubble::PolyhedronMode> world(params);
+  const double t = kBlock.thickness, w = 0.05, L = snap.length, H = snap.height;
+  auto slab = [](double x0, double y0, double x1, double y1, double z0, double z1) {
+    return rubble::extruded_polytope(rubble::ConvexPolygon::box(x0, y0, x1, y1), z0, z1);
+  };
+  world.add_fixed_wall("floor", slab(-w, -w, L + w, 0.0, -w, t + w));
+  world.add_fixed_wall("left wall", slab(-w, 0.0, 0.0, H, -w, t + w));
+  world.add_fixed_wall("right wall", slab(L, 0.0, L + w, H, -w, t + w));
+  world.add_fixed_wall("front wall", slab(-w, -w, L + w, H, -w, 0.0));
+  world.add_fixed_wall("back wall", slab(-w, -w, L + w, H, t, t + w));
+  for (std::size_t i = 0; i < snap.shapes.size(); ++i)
+    world.add_particle(rubble::extruded_polytope(snap.shapes[i], 0.0, snap.thickness[i]), snap.thickness[i],
+                       Vec3(snap.velocity[i].x(), snap.velocity[i].y(), 0.0), Vec3(0.0, 0.0, snap.angular_velocity[i]));
+  world.set_global_damping(20.0);
+  const auto t0 = Clock::now();
+  world.run(scaled(6000, opt.steps_scale, 100));
+  world.set_global_damping(0.0);
+  fmt::print(stderr, "[{}] loaded the settled bed in polyhedron mode, {} warm-up steps in {:.2f} s\n", name,
+             world.step_count(), seconds_since(t0));
+  const std::uint64_t steps = scaled(40000, opt.steps_scale, 100);
+  fmt::print(stderr, "[{}] timing {} steps...\n", name, steps);
+  time_steps(world, steps, opt.max_seconds, r);
+  // How far the blocks left the plane of the box (held by the front and back walls).
+  double out = 0.0, tilt = 0.0;
+  for (std::size_t i = 0; i < world.particle_count(); ++i) {
+    const rubble::Aabb3 b = rubble::bounding_box(world.world_shapes()[i]);
+    out = std::max({out, -b.lo.z(), b.hi.z() - snap.thickness[i]});
+    tilt = std::max(tilt, world.angular_velocities()[i].head<2>().norm());
+  }
+  fmt::print(stderr, "[{}] out of the box plane: {:.3g} m at most, |omega_xy| <= {:.3g} rad/s\n", name, out, tilt);
   return r;
 }
 
@@ -463,7 +518,7 @@ void run_checkpoint_case(const Options& opt) {
 
 int main(int argc, char** argv) {
   CLI::App app{"rubble-bench: particle-steps per second and memory of the DEM step"};
-  const std::vector<std::string> all = {"bed260_t1", "bed260_t2", "breakage_overhead", "scale_250",
+  const std::vector<std::string> all = {"bed260_t1", "bed260_t2", "bed260_poly_t1", "breakage_overhead", "scale_250",
                                         "scale_1000", "scale_4000", "scale_16000", "checkpoint"};
   std::vector<std::string> cases;
   Options opt;
@@ -501,6 +556,8 @@ int main(int argc, char** argv) {
         r = run_bed260(name, 1, opt);
       } else if (name == "bed260_t2") {
         r = run_bed260(name, 2, opt);
+      } else if (name == "bed260_poly_t1") {
+        r = run_bed260_poly(name, opt);
       } else {
         const int n = std::stoi(name.substr(name.find('_') + 1));
         r = run_scale(name, n, opt);
@@ -554,6 +611,14 @@ int main(int argc, char** argv) {
     fmt::print("bed260: 2-thread speed-up {:.2f}x, same state after the timed steps: {}\n",
                t2->particle_steps_per_s / t1->particle_steps_per_s,
                t1->steps != t2->steps ? "n/a (different step counts)" : (t1->hash == t2->hash ? "yes" : "NO"));
+  const Result* poly = find("bed260_poly_t1");
+  if (poly) fmt::print("target: bed260 in polyhedron mode on 1 thread >= 3.4e5 particle-steps/s: {:.3g} ({})\n",
+                       poly->particle_steps_per_s, poly->particle_steps_per_s >= 3.4e5 ? "met" : "NOT met");
+  if (poly && t1)
+    fmt::print("bench case=mode_cost ratio_polyhedron_over_prism={:.2f} prism_ns={:.1f} polyhedron_ns={:.1f} "
+               "contacts_prism={:.3f} contacts_polyhedron={:.3f}\n",
+               poly->ns_per_particle_step / t1->ns_per_particle_step, t1->ns_per_particle_step,
+               poly->ns_per_particle_step, t1->contacts_per_particle, poly->contacts_per_particle);
   if (s250 && s16k) {
     const double ratio = s16k->ns_per_particle_step / s250->ns_per_particle_step;
     fmt::print("target: ns/particle-step 16000 / 250 <= 1.5: {:.2f} ({})\n", ratio, ratio <= 1.5 ? "met" : "NOT met");

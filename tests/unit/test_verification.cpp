@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include "closed_forms.hpp"
 #include "shapes.hpp"
 
 #include "rubble/bed.hpp"
@@ -13,6 +14,7 @@
 using namespace rubble;
 using rubble::testing::box;
 using rubble::testing::random_convex;
+using rubble::testing::restitution_without_tension;
 
 namespace {
 
@@ -78,23 +80,6 @@ TEST(Verification, HeadOnCollisionConservesMomentumAndEnergyWithoutDamping) {
   EXPECT_NEAR(c.restitution, 1.0, 0.01);
 }
 
-namespace {
-// Restitution of a linear spring-dashpot whose force may not pull (f = k d + c d' >= 0): the
-// contact ends when the force, not the overlap, returns to zero. With omega = 1,
-// d(t) = e^{-zeta t} sin(w t) / w, w = sqrt(1 - zeta^2), and d'(t) = e^{-zeta t}(cos w t -
-// (zeta / w) sin w t); the end t* solves d + 2 zeta d' = 0 in (pi / 2w, pi / w), e = -d'(t*).
-double restitution_without_tension(double zeta) {
-  const double w = std::sqrt(1 - zeta * zeta);
-  auto d = [&](double t) { return std::exp(-zeta * t) * std::sin(w * t) / w; };
-  auto dd = [&](double t) { return std::exp(-zeta * t) * (std::cos(w * t) - zeta / w * std::sin(w * t)); };
-  double lo = 0.5 * M_PI / w, hi = M_PI / w;
-  for (int k = 0; k < 200; ++k) {
-    const double mid = 0.5 * (lo + hi);
-    (d(mid) + 2 * zeta * dd(mid) > 0 ? lo : hi) = mid;
-  }
-  return -dd(0.5 * (lo + hi));
-}
-}  // namespace
 
 TEST(Verification, RestitutionMatchesDampingRatio) {
   // The classical e = exp(-pi zeta / sqrt(1 - zeta^2)) assumes the dashpot may pull at the end of

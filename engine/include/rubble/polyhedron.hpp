@@ -39,6 +39,9 @@ struct Aabb3 {
   bool overlaps(const Aabb3& o) const noexcept {
     return (lo.array() <= o.hi.array()).all() && (o.lo.array() <= hi.array()).all();
   }
+  Aabb3 inflated(double margin) const noexcept {
+    return {lo - Vec3::Constant(margin), hi + Vec3::Constant(margin)};
+  }
 };
 
 // n · x = offset, n a unit vector; the inside is n · x <= offset.

@@ -44,13 +44,26 @@ struct PrismMode {
   using Inertia = double;          // polar moment about the centroid, kg m^2
   using Shape = ConvexPolygon;     // in the body frame: centroid at the origin
   using Box = Aabb2;
+  using Load = rubble::Load;
 
   static Vec zero() noexcept { return Vec::Zero(); }
+  static Orientation identity() noexcept { return 0.0; }
+  static AngularVelocity no_spin() noexcept { return 0.0; }
+  static Torque no_torque() noexcept { return 0.0; }
+  static Vec lift(const Vec2& g) noexcept { return g; }
 
   // ---- shapes and their mass properties (a prism of `thickness` along z, uniform density) ----
   static void validate(const Shape& s, const std::string& what) { rubble::validate(s, what); }
   static Vec centroid(const Shape& s) noexcept { return rubble::centroid(s); }
   static Shape translated(const Shape& s, const Vec& by) { return rubble::translated(s, by); }
+  // The body frame of a shape given in world coordinates: at its centroid, orientation zero.
+  static Shape body_frame(const Shape& world, Vec& c, Orientation& q) {
+    c = centroid(world);
+    q = 0.0;
+    return translated(world, -c);
+  }
+  // The thickness along z is the particle's own (fragments inherit it).
+  static double thickness(const Shape& /*world*/, double given) noexcept { return given; }
   // The size a mass is proportional to: the cross-section's area, m^2 (a volume in 3D).
   static double measure(const Shape& s) noexcept { return area(s); }
   static double mass(const Shape& s, double thickness, double density) noexcept {
@@ -60,6 +73,7 @@ struct PrismMode {
   // uniform prism scaled to that mass; the contact law's length scale sqrt(A / π); the
   // circumradius; the longest edge (w of a block, the unit of the breakage search's fractions).
   static Inertia inertia(const Shape& body, double mass) noexcept { return mass * polar_moment(body) / area(body); }
+  static Inertia inverse(Inertia i) noexcept { return 1.0 / i; }
   static double length_scale(const Shape& body) noexcept { return std::sqrt(area(body) / M_PI); }
   static double radius(const Shape& body) noexcept { return circumradius(body, Vec::Zero()); }
   static double longest_edge(const Shape& body) noexcept { return rubble::longest_edge(body); }
@@ -68,7 +82,13 @@ struct PrismMode {
     return rubble::critical_time_step(e.youngs_modulus, e.damping_ratio, area(s), rubble::longest_edge(s) * thickness,
                                       mass);
   }
-  static double rotational_energy(Inertia inertia, AngularVelocity w) noexcept { return 0.5 * inertia * w * w; }
+  static double rotational_energy(Inertia inertia, Orientation /*q*/, AngularVelocity w) noexcept {
+    return 0.5 * inertia * w * w;
+  }
+  // The global damping's torque, c I ω.
+  static Torque damping_torque(double c, Inertia inertia, Orientation /*q*/, AngularVelocity w) noexcept {
+    return (c * inertia) * w;
+  }
 
   // ---- breakage (docs/model.md, "Breakage"): the base plane is the box plane ------------------
   static FailureSearch find_failure(const Shape& world, double thickness, std::span<const Load> loads,
@@ -81,14 +101,35 @@ struct PrismMode {
                                                       double min_measure) {
     return split_polygon(s, a, b, min_measure);
   }
+  // The fragments of the search's best trace: the search cut them already.
+  static std::optional<std::pair<Shape, Shape>> fragments(const Shape& /*world*/, const FailureSearch& search) {
+    return search.fragments;
+  }
+  // The search works in the box plane: its points and directions are the world's.
+  static Vec lift_point(const Shape& /*world*/, const Vec2& p) noexcept { return p; }
+  static Vec lift_direction(const Shape& /*world*/, const Vec2& d) noexcept { return d; }
   // Which side of the trace a -> b the point p is on (the sign; 0 on the trace).
-  static double side(const Vec& a, const Vec& b, const Vec& p) noexcept { return cross(b - a, p - a); }
+  static double side(const Shape& /*s*/, const Vec& a, const Vec& b, const Vec& p) noexcept {
+    return cross(b - a, p - a);
+  }
   static Torque moment(const Vec& r, const Vec& f) noexcept { return cross(r, f); }
   // Velocity of the material point at offset r from the centroid.
   static Vec point_velocity(const Vec& v, AngularVelocity w, const Vec& r) noexcept {
     return v + w * perp(r);
   }
   static Orientation advance(Orientation q, AngularVelocity w, double dt) noexcept { return q + w * dt; }
+  // Rotation in the step: ω += h τ / I, then θ += ω Δt (about z, exact).
+  static void kick_rotation(AngularVelocity& w, Torque tau, Inertia inv_inertia, Orientation /*q*/,
+                            double h) noexcept {
+    w += h * tau * inv_inertia;
+  }
+  static void drift_rotation(Orientation& q, AngularVelocity w, Inertia /*inertia*/, Inertia /*inv_inertia*/,
+                             double dt) noexcept {
+    q = advance(q, w, dt);
+  }
+  static void kick_lid_rotation(AngularVelocity& w, Torque tau, Inertia inertia, double h) noexcept {
+    w += h * tau / inertia;
+  }
   // Largest distance a vertex within `radius` of the centroid moved since (x0, q0).
   static double displacement(const Vec& x, Orientation q, const Vec& x0, Orientation q0,
                              double radius) noexcept {

@@ -27,6 +27,7 @@
 // the history of every pair that survives into the new list.
 #include <cstdint>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "rubble/breakage.hpp"
@@ -42,6 +43,16 @@ class StateArchive;  // rubble/state_archive.hpp
 
 inline constexpr std::uint32_t kBoundaryBit = 0x80000000u;
 
+// Zero of a scalar or of an Eigen vector (whose default constructor leaves it uninitialised).
+template <class T>
+T zero_of() noexcept {
+  if constexpr (std::is_arithmetic_v<T>) {
+    return T{0};
+  } else {
+    return T::Zero();
+  }
+}
+
 enum class BoundaryKind : std::uint8_t { fixed, driven, lid };
 
 template <class Mode>
@@ -51,9 +62,9 @@ struct Boundary {
   BoundaryKind kind = BoundaryKind::fixed;
   typename Mode::Shape shape;             // body frame, centroid at the origin
   Vec position = Mode::zero();            // centroid, m
-  typename Mode::Orientation orientation{};  // rad
+  typename Mode::Orientation orientation = Mode::identity();  // rad (prism) or unit quaternion
   Vec velocity = Mode::zero();            // m/s (driven: the prescribed part)
-  typename Mode::AngularVelocity angular_velocity{};  // rad/s
+  typename Mode::AngularVelocity angular_velocity = Mode::no_spin();  // rad/s
   // Driven walls: an oscillation added to the prescribed velocity,
   // v(t) = velocity + amplitude * 2 pi f cos(2 pi f (t - t0)).
   Vec oscillation_amplitude = Mode::zero();  // m
@@ -61,14 +72,14 @@ struct Boundary {
   double oscillation_start = 0.0;            // t0, s
   // Lid only.
   double mass = 0.0;                 // kg
-  typename Mode::Inertia inertia{};  // kg m^2
+  typename Mode::Inertia inertia = zero_of<typename Mode::Inertia>();  // kg m^2
   double load = 0.0;                 // N, total downward force on the rubble, own weight included
   int follow = -1;                   // boundary whose x velocity the lid copies (-1: none)
   bool rotation_free = true;         // false: the lid keeps its orientation (a guided lid)
 
   // Outputs of the last step: the force and torque (about the centroid) the particles exert.
   Vec contact_force = Mode::zero();          // N
-  typename Mode::Torque contact_torque{};    // N m
+  typename Mode::Torque contact_torque = Mode::no_torque();  // N m
   int contacts = 0;
 
   // Placement of the last step.
@@ -115,7 +126,7 @@ class World {
   // thickness along z in m. Returns its index. Ids are unique and never reused (fragments get
   // new ones), so an id equals the index only until the first split.
   std::uint32_t add_particle(const Shape& world_shape, double thickness,
-                             const Vec& velocity = Mode::zero(), AngularVelocity angular_velocity = {});
+                             const Vec& velocity = Mode::zero(), AngularVelocity angular_velocity = Mode::no_spin());
   // Boundaries from their shape in world coordinates. Returns the boundary index.
   std::uint32_t add_fixed_wall(const std::string& name, const Shape& world_shape);
   std::uint32_t add_driven_wall(const std::string& name, const Shape& world_shape, const Vec& velocity);
@@ -184,13 +195,14 @@ class World {
   const std::vector<std::uint64_t>& ids() const noexcept { return id_; }
   const std::vector<int>& generations() const noexcept { return generation_; }
   double length_scale(std::uint32_t i) const { return length_scale_.at(i); }
-  double inertia(std::uint32_t i) const { return inertia_.at(i); }
+  typename Mode::Inertia inertia(std::uint32_t i) const { return inertia_.at(i); }
+  const Vec& gravity() const noexcept { return gravity_; }
 
   const std::vector<Boundary<Mode>>& boundaries() const noexcept { return boundaries_; }
   const Boundary<Mode>& boundary(std::uint32_t b) const { return boundaries_.at(b); }
   const std::vector<ContactPair<Mode>>& pairs() const noexcept { return pairs_; }
 
-  void set_particle_velocity(std::uint32_t i, const Vec& v, AngularVelocity w = {});
+  void set_particle_velocity(std::uint32_t i, const Vec& v, AngularVelocity w = Mode::no_spin());
 
   // --- checkpoints (engine/src/world_state.cpp) ---------------------------------------------
   // Every member that decides the rest of a run, exactly, as world.* columns: time, counters,
@@ -240,6 +252,7 @@ class World {
   Vec boundary_velocity(const Boundary<Mode>& b, double t) const;
 
   EngineParams params_;
+  Vec gravity_ = Mode::zero();  // params_.gravity in the mode's space (in 3D: z = 0 unless set)
   ContactMaterial particle_material_;
   ContactMaterial wall_material_;
   double time_ = 0.0;
