@@ -35,6 +35,7 @@ target_compile_definitions(test_config PRIVATE RUBBLE_SOURCE_DIR="${PROJECT_SOUR
 rubble_add_test(test_h5io        LABELS unit         SOURCES unit/test_h5io.cpp)
 rubble_add_test(test_shear_box   LABELS scene        SOURCES unit/test_shear_box.cpp)
 rubble_add_test(test_checkpoint  LABELS scene        SOURCES unit/test_checkpoint.cpp)
+rubble_add_test(test_shear_box_polyhedron LABELS scene SOURCES unit/test_shear_box_polyhedron.cpp)
 rubble_add_test(test_extremes    LABELS extremes     SOURCES unit/test_extremes.cpp)
 rubble_add_test(test_wire        LABELS unit         SOURCES unit/test_wire.cpp)
 target_link_libraries(test_wire PRIVATE rubble::wire)
@@ -56,7 +57,12 @@ add_test(NAME test_trade_study_python
 add_test(NAME test_checkpoint_cli_python
          COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/python/test_checkpoint_cli.py
                  --sim $<TARGET_FILE:rubble-sim>)
-set_tests_properties(test_run_file_python test_cli_errors_python test_trade_study_python test_checkpoint_cli_python PROPERTIES
+# Polyhedron mode through the runner: the cost note, the run file with h5py and VTK, refusals.
+add_test(NAME test_polyhedron_cli_python
+         COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/python/test_polyhedron_cli.py
+                 --sim $<TARGET_FILE:rubble-sim>)
+set_tests_properties(test_run_file_python test_cli_errors_python test_trade_study_python test_checkpoint_cli_python
+                     test_polyhedron_cli_python PROPERTIES
                      LABELS "runner" TIMEOUT 600)
 
 add_subdirectory(service)

@@ -237,6 +237,11 @@ int cmd_shear(const ShearOptions& o) {
     k.params.engine.threads = p.packing.engine.threads;
   }
   require_range("--checkpoint-every", o.checkpoint_every, "s", 0.0, 1.0e9);
+  const bool polyhedra = p.fidelity.mode == PolyhedronMode::name;
+  if (polyhedra && !o.checkpoint.empty())
+    throw Error(ErrorCode::invalid_input,
+                "--checkpoint: fidelity.mode = 'polyhedron' runs have no checkpoints yet (prism mode only)",
+                ErrorSubject{"--checkpoint", o.checkpoint, ""});
   std::unique_ptr<Checkpointer> keeper;
   if (!o.checkpoint.empty())
     keeper = std::make_unique<Checkpointer>(Checkpointer::Options{.path = o.checkpoint,
@@ -261,6 +266,17 @@ int cmd_shear(const ShearOptions& o) {
       r = resume_shear_test(from, p, control);
     } else {
       if (o.packing_file.empty()) k = make_packing(p.packing, std::ref(bar));
+      if (polyhedra) {
+        // The study's box is pseudo-2D: its blocks span the box's thickness, a scene prism mode
+        // represents exactly. Say so, with the cost measured on this packing; the choice stays.
+        const ModeCost cost = measure_mode_cost(k, p);
+        fmt::print(stderr,
+                   "rubble-sim: note: fidelity.mode = 'polyhedron' in the pseudo-2D box (blocks {} m thick, the box's "
+                   "thickness), which prism mode represents exactly; measured on this packing, polyhedron mode costs "
+                   "{:.1f}x prism mode per particle-step ({:.0f} ns against {:.0f} ns). Running in polyhedron mode, as "
+                   "asked.\n",
+                   p.packing.block.thickness, cost.ratio(), cost.polyhedron_ns, cost.prism_ns);
+      }
       r = run_shear_test(k, p, control);
     }
     per_metre = bar.shear_seconds_per_metre();

@@ -313,6 +313,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   int top_side = 0;
   const double fail_g = c * thickness * (1.0 - 1e-9);
   for (std::size_t i = 0; i < n; ++i) {
+    if (!loads[i].origin) continue;
     const Vec2 o = loads[i].point;
     const double fox = loads[i].force.x(), foy = loads[i].force.y();
     std::size_t others = 0;

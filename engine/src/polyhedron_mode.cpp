@@ -402,9 +402,27 @@ FailureSearch PolyhedronMode::find_failure(const Shape& world, double thickness,
                                            double original_width) {
   const BasePlane base = BasePlane::from_normal(world.base);
   const ConvexPolygon omega = project_outline(to_polyhedron(world), base);
+  // Planes start only at the contacts that load Ω from its boundary, as every contact of prism
+  // mode does: the point within 1 % of w of the outline and the force more in the base plane
+  // than across it. A contact on a face parallel to the base plane (the front and back walls of
+  // the pseudo-2D box, a tilted corner digging into them) projects inside Ω with a force mostly
+  // along e_b: it is a load on the fragment that holds it but starts no plane, because a line
+  // from an interior point is not a cut across Ω and |O_i K_j| t̄ would be only a part of the
+  // cut's area (docs/model.md, "Polyhedron mode").
+  const double band = 0.01 * rubble::longest_edge(omega);
   thread_local std::vector<rubble::Load> projected;
   projected.clear();
-  for (const Load3& l : loads) projected.push_back({base.coordinates(l.point), base.in_plane(l.force), l.contact});
+  for (const Load3& l : loads) {
+    const Vec2 x = base.coordinates(l.point);
+    const Vec2 f = base.in_plane(l.force);
+    double inside = std::numeric_limits<double>::infinity();
+    for (int k = 0; k < omega.size(); ++k) {
+      const Vec2 a = omega[k], e = omega[(k + 1) % omega.size()] - a;
+      inside = std::min(inside, cross(e, x - a) / e.norm());
+    }
+    const bool in_plane = f.norm() >= std::abs(l.force.dot(base.normal));
+    projected.push_back({x, f, l.contact, inside <= band && in_plane});
+  }
   return find_failure_plane(omega, thickness, projected, params, admissible, original_width);
 }
 

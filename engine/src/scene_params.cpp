@@ -65,9 +65,9 @@ void validate(const PackingParams& p) {
 }
 
 void validate(const Fidelity& f) {
-  if (f.mode != "prism")
+  if (f.mode != "prism" && f.mode != "polyhedron")
     throw Error(ErrorCode::invalid_input,
-                fmt::format("fidelity.mode = '{}' is not available; allowed: prism", f.mode),
+                fmt::format("fidelity.mode = '{}' is not a geometric mode; allowed: prism, polyhedron", f.mode),
                 ErrorSubject{"fidelity.mode", f.mode, ""});
   require_range("fidelity.time_step", f.time_step, "s", 1.0e-9, 1.0e-2);
   require_range("fidelity.time_step_fraction", f.time_step_fraction, "1", 0.0, 0.7);

@@ -44,6 +44,12 @@ void add_particles(PrismWorld& world, const std::vector<PackedParticle>& particl
                        p.angular_velocity);
 }
 
+void add_particles(World<PolyhedronMode>& world, const std::vector<PackedParticle>& particles, double thickness) {
+  for (const PackedParticle& p : particles)
+    world.add_particle(extruded_polytope(ConvexPolygon(p.vertices.begin(), p.vertices.end()), 0.0, thickness),
+                       thickness, PolyhedronMode::lift(p.velocity), Vec3(0.0, 0.0, p.angular_velocity));
+}
+
 PackingRegion packing_region(const PackingParams& p) {
   const double diag = std::hypot(p.block.width, p.block.height);
   PackingRegion r;
@@ -67,9 +73,43 @@ double largest_point_speed(const PrismWorld& world) {
   return top;
 }
 
+double largest_point_speed(const World<PolyhedronMode>& world) {
+  double top = 0.0;
+  for (std::size_t i = 0; i < world.particle_count(); ++i)
+    top = std::max(top, world.velocities()[i].norm() +
+                            world.angular_velocities()[i].norm() * PolyhedronMode::radius(world.body_shapes()[i]));
+  return top;
+}
+
 }  // namespace detail
 
 using namespace detail;
+
+ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double height, double top,
+                            double flange_length, double thickness) {
+  const double w = kWallThickness;
+  const double half = 0.5 * height;
+  // The walls of prism mode, deeper than the specimen on both sides.
+  auto slab = [&](double x0, double y0, double x1, double y1) {
+    return extruded_polytope(ConvexPolygon::box(x0, y0, x1, y1), -w, thickness + w);
+  };
+  const Vec3 rest = Vec3::Zero();
+  ShearBoxWalls b;
+  b.top = top;
+  b.floor = world.add_driven_wall("floor", slab(-w, -w, length + w, 0.0), rest);
+  b.lower_left = world.add_driven_wall("lower left wall", slab(-w, 0.0, 0.0, half), rest);
+  b.lower_right = world.add_driven_wall("lower right wall", slab(length, 0.0, length + w, half), rest);
+  b.lower_flange = world.add_driven_wall("lower flange", slab(length, half - w, length + flange_length + w, half), rest);
+  b.upper_left = world.add_driven_wall("upper left wall", slab(-w, half, 0.0, top), rest);
+  b.upper_right = world.add_driven_wall("upper right wall", slab(length, half, length + w, top), rest);
+  b.upper_flange = world.add_driven_wall("upper flange", slab(-flange_length - w, half, 0.0, half + w), rest);
+  // Front and back: fixed, spanning both halves and their travel (they carry no shear force of
+  // the box: the shear force is the x force on the upper half's walls and the lid).
+  const double x0 = -flange_length - 2.0 * w, x1 = length + flange_length + 2.0 * w;
+  world.add_fixed_wall("front wall", extruded_polytope(ConvexPolygon::box(x0, -w, x1, top), -w, 0.0));
+  world.add_fixed_wall("back wall", extruded_polytope(ConvexPolygon::box(x0, -w, x1, top), thickness, thickness + w));
+  return b;
+}
 
 ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top,
                             double flange_length) {
@@ -135,6 +175,19 @@ PorosityMeasurement measure_porosity(const PrismWorld& world, double box_length,
   PorosityMeasurement m = porosity_of(
       world.world_shapes(), [&](std::size_t i) { return world.thicknesses()[i]; }, [](std::size_t) { return true; },
       box_length, bin_width);
+  m.porosity = porosity_value(m, box_length, thickness);
+  return m;
+}
+
+PorosityMeasurement measure_porosity(const World<PolyhedronMode>& world, double box_length, double thickness,
+                                     double bin_width) {
+  const BasePlane plane = BasePlane::from_normal(Vec3::UnitZ());
+  std::vector<ConvexPolygon> outlines;
+  outlines.reserve(world.particle_count());
+  for (const Polytope& s : world.world_shapes()) outlines.push_back(project_outline(to_polyhedron(s), plane));
+  PorosityMeasurement m = porosity_of(
+      outlines, [&](std::size_t i) { return world.thicknesses()[i]; }, [](std::size_t) { return true; }, box_length,
+      bin_width);
   m.porosity = porosity_value(m, box_length, thickness);
   return m;
 }

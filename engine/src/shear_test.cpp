@@ -3,6 +3,7 @@
 // a checkpoint (docs/engine.md, "Checkpoints"). The box and the packing: shear_box.cpp.
 #include <algorithm>
 #include <array>
+#include <chrono>
 #include <cmath>
 
 #include <fmt/format.h>
@@ -32,7 +33,8 @@ namespace {
 // 5.75 kPa stopped there).
 constexpr double kOverlapLimitFraction = 0.5;
 
-void check_overlap(const PrismWorld& world, double depth, const ShearRunParams& p, const char* phase, double delta) {
+template <class W>
+void check_overlap(const W& world, double depth, const ShearRunParams& p, const char* phase, double delta) {
   const double limit = kOverlapLimitFraction * std::min(p.packing.block.width, p.packing.block.height);
   if (!(depth <= limit))
     throw Error(ErrorCode::numerical_blowup,
@@ -45,7 +47,8 @@ void check_overlap(const PrismWorld& world, double depth, const ShearRunParams& 
 }
 
 // Love–Weber mean stress of every particle from its contacts, compression positive, Pa.
-std::vector<double> mean_stresses(const PrismWorld& world, std::uint64_t& contacts_visited) {
+template <class Mode>
+std::vector<double> mean_stresses(const World<Mode>& world, std::uint64_t& contacts_visited) {
   const std::size_t n = world.particle_count();
   std::vector<double> trace(n, 0.0);
   for (const auto& c : world.pairs()) {
@@ -57,50 +60,112 @@ std::vector<double> mean_stresses(const PrismWorld& world, std::uint64_t& contac
   }
   std::vector<double> p(n);
   for (std::size_t i = 0; i < n; ++i) {
-    const double a = area(world.world_shapes()[i]);
-    p[i] = -0.5 * trace[i] / (a * world.thicknesses()[i]);
+    if constexpr (Mode::dim == 2) {
+      const double a = area(world.world_shapes()[i]);
+      p[i] = -0.5 * trace[i] / (a * world.thicknesses()[i]);
+    } else {
+      p[i] = -trace[i] / (3.0 * Mode::measure(world.world_shapes()[i]));  // tr σ / 3 in 3D
+    }
   }
   return p;
 }
 
+// Polyhedron mode in the pseudo-2D box: a shape's outline on the box plane (what prism mode
+// stores; the 3D faces of a thick box are not written yet).
+ConvexPolygon box_plane_outline(const Polytope& s) {
+  return project_outline(to_polyhedron(s), BasePlane::from_normal(Vec3::UnitZ()));
+}
+double angle_about_z(const Eigen::Quaterniond& q) { return 2.0 * std::atan2(q.z(), q.w()); }
+double angle_about_z(double angle) { return angle; }
+
 // Snapshot work is counted in the summary: none of it happens when snapshots are off.
-ParticleSnapshot take_snapshot(const PrismWorld& world, double delta, ShearRunSummary& work) {
+// Polyhedron mode (pseudo-2D box): positions, velocities and outlines on the box plane, ω about
+// z; the front and back walls (which lie outside the specimen's thickness) are left out.
+template <class Mode>
+ParticleSnapshot take_snapshot(const World<Mode>& world, double delta, ShearRunSummary& work) {
   ParticleSnapshot s;
   s.shear_displacement = delta;
   s.time = world.time();
   const std::size_t n = world.particle_count();
   s.id = world.ids();
   s.generation = world.generations();
-  s.position = world.positions();
-  s.velocity = world.velocities();
-  s.angular_velocity = world.angular_velocities();
+  if constexpr (Mode::dim == 2) {
+    s.position = world.positions();
+    s.velocity = world.velocities();
+    s.angular_velocity = world.angular_velocities();
+  } else {
+    for (std::size_t i = 0; i < n; ++i) {
+      s.position.push_back(world.positions()[i].template head<2>());
+      s.velocity.push_back(world.velocities()[i].template head<2>());
+      s.angular_velocity.push_back(world.angular_velocities()[i].z());
+    }
+  }
   s.mean_stress = mean_stresses(world, work.snapshot_contacts);
   ++work.snapshots;
   work.snapshot_particles += n;
   s.vertex_offset.reserve(n + 1);
   s.vertex_offset.push_back(0);
-  for (const ConvexPolygon& shape : world.world_shapes()) {
-    s.vertices.insert(s.vertices.end(), shape.begin(), shape.end());
+  for (const auto& shape : world.world_shapes()) {
+    if constexpr (Mode::dim == 2) {
+      s.vertices.insert(s.vertices.end(), shape.begin(), shape.end());
+    } else {
+      const ConvexPolygon outline = box_plane_outline(shape);
+      s.vertices.insert(s.vertices.end(), outline.begin(), outline.end());
+    }
     s.vertex_offset.push_back(static_cast<std::uint32_t>(s.vertices.size()));
   }
   s.boundary_offset.push_back(0);
   for (const auto& b : world.boundaries()) {
-    s.boundary_vertices.insert(s.boundary_vertices.end(), b.world_shape.begin(), b.world_shape.end());
+    if constexpr (Mode::dim == 2) {
+      s.boundary_vertices.insert(s.boundary_vertices.end(), b.world_shape.begin(), b.world_shape.end());
+    } else {
+      const Aabb3 box = bounding_box(b.world_shape);
+      if (box.hi.z() <= 0.0 || box.lo.z() >= world.thicknesses().front()) continue;  // front, back
+      const ConvexPolygon outline = box_plane_outline(b.world_shape);
+      s.boundary_vertices.insert(s.boundary_vertices.end(), outline.begin(), outline.end());
+    }
     s.boundary_offset.push_back(static_cast<std::uint32_t>(s.boundary_vertices.size()));
   }
   return s;
+}
+
+// The events of polyhedron mode in the pseudo-2D box, as the run file stores them: points and
+// normals on the box plane.
+std::vector<BreakageEvent<PrismMode>> box_plane_events(const std::vector<BreakageEvent<PolyhedronMode>>& events) {
+  std::vector<BreakageEvent<PrismMode>> out;
+  out.reserve(events.size());
+  for (const auto& e : events) {
+    BreakageEvent<PrismMode> f;
+    f.time = e.time;
+    f.shear_displacement = e.shear_displacement;
+    f.parent_id = e.parent_id;
+    f.parent_generation = e.parent_generation;
+    f.fragment_ids[0] = e.fragment_ids[0];
+    f.fragment_ids[1] = e.fragment_ids[1];
+    f.plane_point = e.plane_point.head<2>();
+    f.plane_end = e.plane_end.head<2>();
+    f.plane_normal = e.plane_normal.head<2>();
+    f.shear_stress = e.shear_stress;
+    f.normal_stress = e.normal_stress;
+    f.failure = e.failure;
+    f.contact_particle = e.contact_particle;
+    f.contact_boundary = e.contact_boundary;
+    out.push_back(f);
+  }
+  return out;
 }
 
 // ---- the shear test, phase by phase (run_shear_test) --------------------------------------
 
 // The engine parameters of the run: its material, and Δt from the fidelity (a fraction of the
 // critical step is measured on the packing itself: it depends on the particles only).
+template <class Mode>
 EngineParams run_engine_params(const Packing& packing, const ShearRunParams& params) {
   const Fidelity& fid = params.fidelity;
   EngineParams e = params.engine;
   e.time_step = fid.time_step;
   if (fid.time_step_fraction > 0.0) {
-    PrismWorld probe(e);
+    World<Mode> probe(e);
     add_particles(probe, packing.particles, params.packing.block.thickness);
     e.time_step = fid.time_step_fraction * probe.critical_time_step();
   }
@@ -259,16 +324,23 @@ ShearRunSummary get_summary(const StateArchive& a) {
 // checkpoint: release (the packing comes to rest at the run's material), the lid, consolidation,
 // shearing, the summary. Each phase's loop lives in prepare_*() (what happens before a step,
 // including the phase's end) and after_step() (what happens after it); their variables are
-// RunState's.
+// RunState's. Written for both modes; polyhedron mode (the pseudo-2D box with front and back
+// walls) has no checkpoints yet.
+template <class Mode>
 class ShearTest {
  public:
   // A new run from its packing.
   static ShearTest start(const Packing& packing, const ShearRunParams& params, const ProgressCallback* progress) {
-    ShearTest t(params, run_engine_params(packing, params), progress);
+    ShearTest t(params, run_engine_params<Mode>(packing, params), progress);
     const double L = params.packing.box_length;
     const PackingRegion region = packing_region(params.packing);
-    t.walls_ = add_shear_box(t.world_, L, params.packing.box_height, region.wall_top,
-                             params.fidelity.max_shear_displacement);
+    if constexpr (Mode::dim == 2) {
+      t.walls_ = add_shear_box(t.world_, L, params.packing.box_height, region.wall_top,
+                               params.fidelity.max_shear_displacement);
+    } else {
+      t.walls_ = add_shear_box(t.world_, L, params.packing.box_height, region.wall_top,
+                               params.fidelity.max_shear_displacement, params.packing.block.thickness);
+    }
     add_particles(t.world_, packing.particles, params.packing.block.thickness);
     t.configure_breakage();
     t.porosity_ = packing.porosity;
@@ -319,8 +391,10 @@ class ShearTest {
       if (st_.phase == Phase::done) break;
       world_.step();
       after_step();
-      if (control.checkpoint_due && control.checkpoint && control.checkpoint_due(world_.step_count()))
-        control.checkpoint(checkpoint());
+      if constexpr (Mode::dim == 2) {
+        if (control.checkpoint_due && control.checkpoint && control.checkpoint_due(world_.step_count()))
+          control.checkpoint(checkpoint());
+      }
     }
     summarise();
     return std::move(result_);
@@ -451,9 +525,14 @@ class ShearTest {
     const double L = params_.packing.box_length;
     if (!(params_.confining_pressure > 0.0)) return;
     double top = 0.0;
-    for (const ConvexPolygon& s : world_.world_shapes()) top = std::max(top, bounding_box(s).hi.y());
+    for (const auto& s : world_.world_shapes()) top = std::max(top, bounding_box(s).hi.y());
     const ConvexPolygon plate = ConvexPolygon::box(kLidClearance, top, L - kLidClearance, top + params_.lid_thickness);
-    lid_ = static_cast<int>(world_.add_lid("lid", plate, params_.lid_mass, start_load_));
+    if constexpr (Mode::dim == 2) {
+      lid_ = static_cast<int>(world_.add_lid("lid", plate, params_.lid_mass, start_load_));
+    } else {
+      const double t = params_.packing.block.thickness;
+      lid_ = static_cast<int>(world_.add_lid("lid", extruded_polytope(plate, 0.0, t), params_.lid_mass, start_load_));
+    }
     world_.set_lid_follow(static_cast<std::uint32_t>(lid_), static_cast<int>(walls_.upper_left));
     world_.set_lid_rotation_free(static_cast<std::uint32_t>(lid_), params_.lid_rotation == LidRotation::free);
   }
@@ -511,7 +590,7 @@ class ShearTest {
     sum.shear_start_time = world_.time();
     sum.breakage_events_before_shearing = world_.breakage_events().size();
 
-    for (std::uint32_t b : upper()) world_.set_boundary_velocity(b, Vec2(params_.fidelity.shear_rate, 0.0));
+    for (std::uint32_t b : upper()) world_.set_boundary_velocity(b, Mode::lift(Vec2(params_.fidelity.shear_rate, 0.0)));
     st_.x0 = world_.boundary(walls_.upper_left).position.x();
     st_.shear_t0 = world_.time();
     st_.sample = 0;
@@ -582,7 +661,7 @@ class ShearTest {
     st_.sum_s += -fx * dt;
     st_.sum_n += (lid_ >= 0 ? step_load_ : 0.0) * dt;
     st_.sum_h += lid_height() * dt;
-    st_.sum_r += (lid_ >= 0 ? world_.boundary(static_cast<std::uint32_t>(lid_)).orientation : 0.0) * dt;
+    st_.sum_r += (lid_ >= 0 ? angle_about_z(world_.boundary(static_cast<std::uint32_t>(lid_)).orientation) : 0.0) * dt;
     st_.sum_f += -world_.boundary(walls_.floor).contact_force.y() * dt;
     st_.sum_ke += world_.kinetic_energy() * dt;
     st_.max_ov = std::max(st_.max_ov, world_.max_overlap_depth());
@@ -627,7 +706,11 @@ class ShearTest {
   // already).
   void summarise() {
     const ShearSeries& s = result_.series;
-    result_.events = world_.breakage_events();
+    if constexpr (Mode::dim == 2) {
+      result_.events = world_.breakage_events();
+    } else {
+      result_.events = box_plane_events(world_.breakage_events());
+    }
     ShearRunSummary& sum = result_.summary;
     const double window = std::min(params_.analysis_window, s.shear_displacement.back());
     sum.window = window_statistics(s.shear_displacement, s.shear_force, s.shear_area, window);
@@ -641,12 +724,12 @@ class ShearTest {
     sum.particle_steps = world_.counters().particle_steps;
     sum.engine = world_.counters();
     sum.breakage = world_.breakage_counters();
-    sum.geometry_dimension = PrismMode::dim;
+    sum.geometry_dimension = Mode::dim;
     sum.lids = lid_ < 0 ? 0 : 1;
   }
 
   ShearRunParams params_;
-  PrismWorld world_;
+  World<Mode> world_;
   double nominal_time_step_ = 0.0;
   const ProgressCallback* progress_ = nullptr;
   ShearBoxWalls walls_;
@@ -680,7 +763,41 @@ ShearRunResult run_shear_test(const Packing& packing, const ShearRunParams& para
   validate(params);
   check_packing(packing, params);
   const ProgressCallback* progress = control.progress ? &control.progress : nullptr;
-  return ShearTest::start(packing, params, progress).run(control);
+  if (params.fidelity.mode == PolyhedronMode::name)
+    return ShearTest<PolyhedronMode>::start(packing, params, progress).run(control);
+  return ShearTest<PrismMode>::start(packing, params, progress).run(control);
+}
+
+namespace {
+template <class Mode>
+double time_per_particle_step(const Packing& packing, const ShearRunParams& params, int steps) {
+  EngineParams e = run_engine_params<Mode>(packing, params);
+  e.threads = 1;
+  World<Mode> world(e);
+  const PackingRegion region = packing_region(params.packing);
+  if constexpr (Mode::dim == 2) {
+    add_shear_box(world, params.packing.box_length, params.packing.box_height, region.wall_top,
+                  params.fidelity.max_shear_displacement);
+  } else {
+    add_shear_box(world, params.packing.box_length, params.packing.box_height, region.wall_top,
+                  params.fidelity.max_shear_displacement, params.packing.block.thickness);
+  }
+  add_particles(world, packing.particles, params.packing.block.thickness);
+  world.run(static_cast<std::uint64_t>(std::max(1, steps / 10)));  // the first contacts, the first list
+  const auto t0 = std::chrono::steady_clock::now();
+  world.run(static_cast<std::uint64_t>(steps));
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return 1e9 * s / (static_cast<double>(steps) * static_cast<double>(std::max<std::size_t>(1, world.particle_count())));
+}
+}  // namespace
+
+ModeCost measure_mode_cost(const Packing& packing, const ShearRunParams& params, int steps) {
+  validate(params);
+  check_packing(packing, params);
+  ModeCost c;
+  c.prism_ns = time_per_particle_step<PrismMode>(packing, params, steps);
+  c.polyhedron_ns = time_per_particle_step<PolyhedronMode>(packing, params, steps);
+  return c;
 }
 
 ShearRunResult resume_shear_test(const ShearCheckpoint& checkpoint, const ShearRunParams& params,
@@ -689,8 +806,12 @@ ShearRunResult resume_shear_test(const ShearCheckpoint& checkpoint, const ShearR
   if (const std::string d = run_difference(checkpoint.params, params); !d.empty())
     throw Error(ErrorCode::invalid_input,
                 fmt::format("the checkpoint belongs to a run with other parameters ({}): it is not resumed", d));
+  if (params.fidelity.mode != PrismMode::name)
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("fidelity.mode = '{}': checkpoints are written in prism mode only", params.fidelity.mode),
+                ErrorSubject{"fidelity.mode", params.fidelity.mode, ""});
   const ProgressCallback* progress = control.progress ? &control.progress : nullptr;
-  return ShearTest::restore(checkpoint, params, progress).run(control);
+  return ShearTest<PrismMode>::restore(checkpoint, params, progress).run(control);
 }
 
 }  // namespace rubble

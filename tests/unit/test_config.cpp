@@ -355,7 +355,7 @@ std::vector<BadFile> bad_files() {
       {"unknown fidelity knob", "[fidelity]\nspeed = 2\n", {"fidelity.speed", "shear_rate"}},
       {"fidelity knob out of range", "[fidelity]\nshear_rate = 0\n", {"fidelity.shear_rate = 0 m/s"}},
       {"check interval 0", "[fidelity]\nbreakage_check_interval = 0\n", {"fidelity.breakage_check_interval = 0"}},
-      {"unknown mode", "[fidelity]\nmode = \"polyhedron\"\n", {"fidelity.mode", "polyhedron", "prism"}},
+      {"unknown mode", "[fidelity]\nmode = \"sphere\"\n", {"fidelity.mode", "sphere", "prism, polyhedron"}},
       {"negative cohesion", "[breakage]\ncohesion = -1\n", {"breakage.cohesion = -1 Pa"}},
       {"generation limit", "[breakage]\ngeneration_limit = 100\n", {"breakage.generation_limit = 100"}},
       {"material density", "[material]\ndensity = 0\n", {"material.density = 0 kg/m^3"}},

@@ -97,6 +97,9 @@ struct Load {
   Vec2 point{0.0, 0.0};
   Vec2 force{0.0, 0.0};
   int contact = -1;
+  // The point lies on Ω's boundary, so a plane may start at it (always in prism mode; in 3D a
+  // contact on a face parallel to the base plane projects inside Ω and is a load only).
+  bool origin = true;
 };
 
 // One candidate failure plane: the trace O_i -> K_j and the stresses on its critical part.

@@ -62,7 +62,7 @@ void validate(const PackingParams& p);
 // ---- Fidelity (docs/model.md, "Fidelity presets"): the knobs a user trades for speed ------------
 struct Fidelity {
   std::string preset = "paper";         // name of the preset the values came from
-  std::string mode = "prism";           // geometric mode: prism (pseudo-2D); polyhedron later
+  std::string mode = "prism";           // geometric mode: prism (pseudo-2D) or polyhedron (3D)
   double time_step = 5.0e-6;            // Δt, s; used when time_step_fraction is 0
   double time_step_fraction = 0.0;      // Δt as a fraction of the critical step (0: off), 1
   double shear_rate = 0.02;             // δ̇, m/s

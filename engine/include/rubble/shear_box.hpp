@@ -27,6 +27,7 @@
 
 #include "rubble/analysis.hpp"
 #include "rubble/bed.hpp"
+#include "rubble/polyhedron_mode.hpp"
 #include "rubble/scene_data.hpp"
 #include "rubble/scene_params.hpp"
 #include "rubble/world.hpp"
@@ -47,6 +48,10 @@ PorosityMeasurement measure_porosity(const PrismWorld& world, double box_length,
 // The same of a set of prisms of one thickness.
 PorosityMeasurement measure_porosity(const std::vector<ConvexPolygon>& shapes, double box_length,
                                      double thickness, double bin_width);
+// Polyhedron mode, pseudo-2D box: of the particles' outlines on the box plane (z), each as
+// thick as its mean thickness.
+PorosityMeasurement measure_porosity(const World<PolyhedronMode>& world, double box_length, double thickness,
+                                     double bin_width);
 
 // Deterministic in (params, seed): same inputs give the same packing bit for bit, for any
 // thread count.
@@ -85,5 +90,20 @@ struct ShearBoxWalls {
 // All walls driven (zero velocity) so that packing can vibrate them; δ_max sets flange length.
 ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top,
                             double flange_length);
+// The same box in polyhedron mode: every wall extruded beyond both faces of the specimen, and a
+// front and a back wall at z = 0 and z = `thickness` (the pseudo-2D box of the study).
+ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double height, double top,
+                            double flange_length, double thickness);
+
+// The cost of polyhedron mode against prism mode on this packing, measured: both modes run the
+// packing in its box for `steps` steps on one thread; the ratio of their times per
+// particle-step (the runner reports it when a run asks for polyhedra in a box that prism mode
+// represents exactly).
+struct ModeCost {
+  double prism_ns = 0.0;       // per particle-step
+  double polyhedron_ns = 0.0;  // per particle-step
+  double ratio() const noexcept { return prism_ns > 0.0 ? polyhedron_ns / prism_ns : 0.0; }
+};
+ModeCost measure_mode_cost(const Packing& packing, const ShearRunParams& params, int steps = 300);
 
 }  // namespace rubble

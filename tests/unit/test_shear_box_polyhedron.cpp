@@ -1,0 +1,138 @@
+// The shear box in polyhedron mode (issue 15): the pseudo-2D box with front and back walls, the
+// same packing run in both modes, the rule that planes start only at contacts on Ω's boundary,
+// the measured cost of the mode, and what a polyhedron run refuses.
+#include <cmath>
+
+#include <gtest/gtest.h>
+
+#include "expect_error.hpp"
+
+#include "rubble/config.hpp"
+#include "rubble/error.hpp"
+#include "rubble/polyhedron_mode.hpp"
+#include "rubble/shear_box.hpp"
+
+using namespace rubble;
+
+namespace {
+
+ShearRunParams smoke_run(const std::string& mode, double cohesion) {
+  ShearRunParams r;
+  r.packing.size_class = "large";
+  r.packing.block.width = 0.060;
+  r.packing.block.height = 0.040;
+  r.packing.seed = 3;
+  r.fidelity.preset = "test";
+  r.fidelity.mode = mode;
+  r.fidelity.time_step = 1.2e-5;
+  r.fidelity.shear_rate = 0.2;
+  r.fidelity.breakage_check_interval = 10;
+  r.fidelity.mesh_spacing = 0.2;
+  r.fidelity.sample_interval = 0.002;
+  r.fidelity.max_shear_displacement = 0.01;
+  r.analysis_window = 0.01;
+  r.breakage.internal_cohesion = cohesion;
+  r.confining_pressure = 5750.0;
+  r.snapshot_interval = 0.005;
+  return r;
+}
+
+const Packing& packing() {
+  static const Packing k = make_packing(smoke_run("prism", INFINITY).packing);
+  return k;
+}
+
+}  // namespace
+
+TEST(PolyhedronShearBox, TheSamePackingConsolidatesAsInPrismMode) {
+  // Unbreakable blocks: release, lid, consolidation and 1 cm of shearing in both modes. The two
+  // modes differ by round-off and by the out-of-plane freedom of polyhedron mode (model.md,
+  // "Out of the plane"), so their records are not equal step for step; the consolidated
+  // specimen is: its porosity and lid height agree closely, the shear force within the chaos
+  // of one record.
+  const ShearRunResult flat = run_shear_test(packing(), smoke_run("prism", INFINITY));
+  const ShearRunResult solid = run_shear_test(packing(), smoke_run("polyhedron", INFINITY));
+  EXPECT_EQ(flat.summary.geometry_dimension, 2u);
+  EXPECT_EQ(solid.summary.geometry_dimension, 3u);
+  EXPECT_EQ(solid.summary.initial_particles, flat.summary.initial_particles);
+  EXPECT_NEAR(solid.summary.porosity_consolidated, flat.summary.porosity_consolidated, 0.003);
+  EXPECT_NEAR(solid.summary.lid_height_consolidated, flat.summary.lid_height_consolidated, 0.002);
+  EXPECT_NEAR(solid.summary.window.mean_shear_force, flat.summary.window.mean_shear_force,
+              0.5 * flat.summary.window.mean_shear_force);
+  EXPECT_EQ(solid.series.shear_displacement.size(), flat.series.shear_displacement.size());
+  // The run's files hold what prism mode's hold: snapshots on the box plane (outlines of the
+  // polyhedra), one outline per particle, the front and back walls left out.
+  ASSERT_EQ(solid.snapshots.size(), flat.snapshots.size());
+  const ParticleSnapshot& s = solid.snapshots.back();
+  EXPECT_EQ(s.vertex_offset.size(), s.id.size() + 1);
+  EXPECT_EQ(s.boundary_offset.size(), flat.snapshots.back().boundary_offset.size());
+  for (const Vec2& v : s.vertices) {
+    EXPECT_GT(v.x(), -0.05);
+    EXPECT_LT(v.y(), 1.0);
+  }
+}
+
+TEST(PolyhedronShearBox, BreakageIsDecidedByTheInPlaneContactsAsInPrismMode) {
+  // A weak material (c = 100 kPa): in prism mode this packing breaks a few blocks before
+  // shearing and more during it. In polyhedron mode, without the rule that planes start only at
+  // contacts on Ω's boundary, the front- and back-wall contacts (inside Ω, almost no in-plane
+  // force) started most planes and broke most blocks before shearing (297 of 305 events in the
+  // first smoke run of the demo). With it, no event is defined by those walls.
+  const ShearRunResult flat = run_shear_test(packing(), smoke_run("prism", 100e3));
+  const ShearRunResult solid = run_shear_test(packing(), smoke_run("polyhedron", 100e3));
+  const int front = static_cast<int>(7), back = static_cast<int>(8);  // after the seven walls of the box
+  int by_walls = 0;
+  for (const auto& e : solid.events) by_walls += e.contact_boundary == front || e.contact_boundary == back;
+  EXPECT_EQ(by_walls, 0);
+  std::printf("events before / during shearing: prism %llu / %llu, polyhedron %llu / %llu\n",
+              static_cast<unsigned long long>(flat.summary.breakage_events_before_shearing),
+              static_cast<unsigned long long>(flat.summary.breakage_events_during_shearing),
+              static_cast<unsigned long long>(solid.summary.breakage_events_before_shearing),
+              static_cast<unsigned long long>(solid.summary.breakage_events_during_shearing));
+  EXPECT_LE(solid.summary.breakage_events_before_shearing, flat.summary.breakage_events_before_shearing + 5);
+}
+
+TEST(PolyhedronBreakageSearch, AContactOnAFaceParallelToTheBasePlaneStartsNoPlane) {
+  // The loads of the first failure of that run (a 60 x 40 x 40 mm block, c = 100 kPa): four
+  // in-plane contacts and a tilted corner pressed into the back wall (load 4: 2.5 mm inside Ω,
+  // its force 3e-5 N in the plane and 1e-4 N across it). Started at load 4, the line to the
+  // nearest vertex is 3 mm long: A* = 3 mm x t for a plane that cuts 60 mm across Ω, and it
+  // "fails" at τ = 148 kPa. The in-plane contacts alone fail on no plane.
+  const ConvexPolygon omega = ConvexPolygon::box(0.353011, 0.0399984, 0.393013, 0.0999998);
+  const Polytope block = extruded_polytope(omega, 0.0, 0.04);
+  std::vector<Load3> loads = {
+      {Vec3(0.353039, 0.0999653, 0.02), Vec3(1.81795, -2.4227, -0.00197569), 0},
+      {Vec3(0.37827, 0.0399993, 0.02), Vec3(-5.08485, 18.2951, -0.00693839), 1},
+      {Vec3(0.362422, 0.0999842, 0.02), Vec3(3.18686, -15.0093, -0.00582614), 2},
+      {Vec3(0.369139, 0.0761667, 0.04), Vec3(-0.0043065, -0.000436046, 0.0144284), 3},
+      {Vec3(0.391263, 0.0424684, 0.04), Vec3(-1.8293e-05, 2.21398e-05, -9.57314e-05), 4},
+  };
+  BreakageParams b;
+  b.internal_cohesion = 100e3;
+  b.mesh_spacing = 0.05;
+  const FailureSearch with_rule = PolyhedronMode::find_failure(block, 0.04, loads, b, {}, 0.04);
+  EXPECT_FALSE(with_rule.best.has_value());
+  EXPECT_LT(with_rule.max_failure, 0.0);
+  // The same projection with every load allowed to start a plane (the rule removed).
+  std::vector<Load> projected;
+  for (const Load3& l : loads) projected.push_back({l.point.head<2>(), l.force.head<2>(), l.contact, true});
+  const FailureSearch without = find_failure_plane(omega, 0.04, projected, b, {}, 0.04);
+  ASSERT_TRUE(without.best.has_value());
+  EXPECT_EQ(without.best->load, 4);
+  EXPECT_GT(std::abs(without.best->shear_stress), 100e3);
+}
+
+TEST(PolyhedronShearBox, TheModeCostIsMeasuredAndAPolyhedronRunRefusesCheckpoints) {
+  const ModeCost c = measure_mode_cost(packing(), smoke_run("polyhedron", INFINITY), 200);
+  std::printf("polyhedron / prism on this packing: %.1f (%.0f ns against %.0f ns per particle-step)\n", c.ratio(),
+              c.polyhedron_ns, c.prism_ns);
+  EXPECT_GT(c.ratio(), 1.5);  // polyhedra cost more than polygons (about 8x here)
+  ShearRunParams r = smoke_run("polyhedron", INFINITY);
+  ShearCheckpoint ck;
+  ck.params = r;
+  checks::expect_error([&] { resume_shear_test(ck, r); }, std::nullopt, {"fidelity.mode", "prism mode only"});
+  // The mode round-trips through the run file and its canonical JSON.
+  const ShearRunParams back = parse_run_toml("[particles]\nsize = \"large\"\n[fidelity]\npreset = \"smoke\"\nmode = \"polyhedron\"\n", "run.toml");
+  EXPECT_EQ(back.fidelity.mode, "polyhedron");
+  EXPECT_NE(to_canonical_json(back).find("\"polyhedron\""), std::string::npos);
+}
