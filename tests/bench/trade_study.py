@@ -21,6 +21,8 @@ Knobs (each changes one value of `paper`, at the breakable cohesion only):
   mesh_spacing             boundary mesh spacing of the breakage check, fraction of w
   fragment_time_step       what a fragment too small for Δt gets: paper's mass_scaling against
                            adaptive (exact) and refuse (the rule before «7»)
+  mode                     the geometric mode: polyhedra (3D, the pseudo-2D box with front and back
+                           walls) against paper's prisms; 8-15x the cost, so only when asked for
 
 The converged reference (--reference, on by default): `paper` at half its time step with the
 adaptive fragment step, at the breakable cohesion, so that the error of `paper` itself is
@@ -33,7 +35,7 @@ trade_study_cost.csv (one row per variant), the printed table, and error_vs_cost
 
   /usr/bin/python3 tests/bench/trade_study.py [--seeds 1,2,3,4,5] [--max-shear 0.03] [--jobs 2]
         [--size small] [--pressure 5750] [--cohesions 250e3,inf] [--presets paper,fast,draft,smoke]
-        [--knobs time_step_fraction,shear_rate,breakage_check_interval,mesh_spacing,fragment_time_step | none]
+        [--knobs time_step_fraction,shear_rate,breakage_check_interval,mesh_spacing,fragment_time_step[,mode] | none]
         [--no-reference]
 """
 import argparse
@@ -57,7 +59,11 @@ KNOB_VALUES = {
     "breakage_check_interval": [5, 20],
     "mesh_spacing": [0.1, 0.2],
     "fragment_time_step": ["adaptive", "refuse"],
+    # The geometric mode: polyhedra in the pseudo-2D box (8-15x the cost of prisms; not in the
+    # default --knobs, see tests/bench/mode_agreement.py for the cheaper comparison).
+    "mode": ["polyhedron"],
 }
+DEFAULT_KNOBS = [k for k in KNOB_VALUES if k != "mode"]
 STATISTICS = [
     # (summary attribute, label, unit)
     ("mean_shear_force", "S_mean", "N"),
@@ -322,7 +328,7 @@ def main():
     ap.add_argument("--cohesions", default="250e3,inf", help="c values, Pa (inf: no breakage)")
     ap.add_argument("--max-shear", type=float, default=0.03, help="shortened δ_max (and window), m")
     ap.add_argument("--presets", default="paper,fast,draft,smoke")
-    ap.add_argument("--knobs", default=",".join(KNOB_VALUES))
+    ap.add_argument("--knobs", default=",".join(DEFAULT_KNOBS))
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--box-height", type=float, default=0.4, help="H for the inertial number, m")
     ap.add_argument("--density", type=float, default=917.0, help="ρ for the inertial number, kg/m³")

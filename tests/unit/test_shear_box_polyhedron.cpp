@@ -136,3 +136,31 @@ TEST(PolyhedronShearBox, TheModeCostIsMeasuredAndAPolyhedronRunRefusesCheckpoint
   EXPECT_EQ(back.fidelity.mode, "polyhedron");
   EXPECT_NE(to_canonical_json(back).find("\"polyhedron\""), std::string::npos);
 }
+
+TEST(PolyhedronShearBox, BitIdenticalOnOneAndTwoThreads) {
+  // Breaking blocks, every loop parallel (parallel_min_items = 1): the same series, events and
+  // summary, bit for bit.
+  auto run = [](int threads) {
+    ShearRunParams r = smoke_run("polyhedron", 100e3);
+    r.fidelity.max_shear_displacement = 0.004;
+    r.analysis_window = 0.004;
+    r.snapshot_interval = 0.0;
+    r.engine.threads = threads;
+    r.engine.parallel_min_items = 1;
+    return run_shear_test(packing(), r);
+  };
+  const ShearRunResult one = run(1), two = run(2);
+  ASSERT_EQ(one.series.shear_force.size(), two.series.shear_force.size());
+  for (std::size_t k = 0; k < one.series.shear_force.size(); ++k) {
+    EXPECT_EQ(one.series.shear_force[k], two.series.shear_force[k]) << k;
+    EXPECT_EQ(one.series.lid_height[k], two.series.lid_height[k]) << k;
+    EXPECT_EQ(one.series.kinetic_energy[k], two.series.kinetic_energy[k]) << k;
+  }
+  ASSERT_EQ(one.events.size(), two.events.size());
+  for (std::size_t k = 0; k < one.events.size(); ++k) {
+    EXPECT_EQ(one.events[k].time, two.events[k].time);
+    EXPECT_EQ(one.events[k].plane_point, two.events[k].plane_point);
+  }
+  EXPECT_EQ(one.summary.steps, two.summary.steps);
+  EXPECT_EQ(one.summary.engine.contact_evaluations, two.summary.engine.contact_evaluations);
+}
