@@ -266,7 +266,7 @@ int cmd_shear(const ShearOptions& o) {
       r = resume_shear_test(from, p, control);
     } else {
       if (o.packing_file.empty()) k = make_packing(p.packing, std::ref(bar));
-      if (polyhedra) {
+      if (polyhedra && p.packing.layers == 1) {
         // The study's box is pseudo-2D: its blocks span the box's thickness, a scene prism mode
         // represents exactly. Say so, with the cost measured on this packing; the choice stays.
         const ModeCost cost = measure_mode_cost(k, p);

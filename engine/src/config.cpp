@@ -362,6 +362,7 @@ void read_box(const toml::table& root, Source& src, ShearRunParams& p) {
   r.number("height", "m", p.packing.box_height);
   // Pseudo-2D: the particles span the box's thickness, so the box sets the block's t.
   r.number("thickness", "m", p.packing.block.thickness);
+  r.integer("layers", 1, 16, "", p.packing.layers);
   r.reject_unknown();
 }
 
@@ -640,6 +641,18 @@ void fields(F& f, V& v) {
   v("fragment_time_step", f.fragment_time_step);
 }
 
+// A field that canonical JSON leaves out at its default (a field added after runs were stored:
+// their identities do not change), and reads as the default when absent.
+template <class T>
+struct Defaulted {
+  T& value;
+  std::remove_const_t<T> fallback;
+};
+template <class T>
+Defaulted<T> defaulted(T& value, std::remove_const_t<T> fallback) {
+  return {value, fallback};
+}
+
 template <class P, class V>
   requires Record<P, PackingParams>
 void fields(P& p, V& v) {
@@ -647,6 +660,7 @@ void fields(P& p, V& v) {
   v("block", p.block);
   v("box_length", p.box_length);
   v("box_height", p.box_height);
+  v("layers", defaulted(p.layers, 1));
   v("seed", p.seed);
   v("target_porosity", p.target_porosity);
   v("porosity_tolerance", p.porosity_tolerance);
@@ -706,6 +720,10 @@ struct JsonWriter {
 
   void operator()(const char* key, double x) { out[key] = encode(x); }
   void operator()(const char* key, int x) { out[key] = x; }
+  template <class T>
+  void operator()(const char* key, const Defaulted<T>& d) {
+    if (d.value != d.fallback) (*this)(key, d.value);
+  }
   void operator()(const char* key, std::uint64_t x) { out[key] = x; }
   void operator()(const char* key, const std::string& s) { out[key] = s; }
   void operator()(const char* key, const Vec2& g) { out[key] = json::array({encode(g.x()), encode(g.y())}); }
@@ -754,6 +772,14 @@ struct JsonReader {
   }
 
   void operator()(const char* key, double& x) { x = decode(key, at(key)); }
+  template <class T>
+  void operator()(const char* key, Defaulted<T> d) {
+    if (in.contains(key)) {
+      (*this)(key, d.value);
+    } else {
+      d.value = d.fallback;
+    }
+  }
   void operator()(const char* key, int& x) {
     const json& j = at(key);
     if (!j.is_number_integer()) malformed(key, j, "an integer");

@@ -546,6 +546,12 @@ void put_packing_particles(const Node& root, const Packing& p, const std::vector
   put_dataset(particles, "vertices", flatten(vertices), 2, "m", "outline, world frame, counter-clockwise");
   put_dataset(particles, "velocity", flatten(velocity), 2, "m/s", "centroid velocity");
   put_dataset(particles, "angular_velocity", angular, 0, "rad/s", "counter-clockwise");
+  // Only in a box of several layers (box.layers > 1), so that every other packing file is as before.
+  if (p.params.layers > 1) {
+    std::vector<std::uint32_t> layer;
+    for (const PackedParticle& particle : p.particles) layer.push_back(particle.layer);
+    put_dataset(particles, "layer", layer, 0, "1", "layer across the box's thickness: z in [layer t, (layer + 1) t]");
+  }
 }
 
 // Offsets must start at 0, never decrease and end at the number of vertex rows.
@@ -598,6 +604,16 @@ void read_packing_particles(const Node& root, std::uint64_t particle_count, Pack
     particle.vertices.assign(vertices.begin() + offsets[k], vertices.begin() + offsets[k + 1]);
     particle.velocity = velocity[k];
     particle.angular_velocity = angular[k];
+  }
+  if (has_child(group, "layer")) {
+    const auto layer = read_dataset<std::uint32_t>(group, "layer", 0);
+    if (layer.size() != n) group.fail(fmt::format("has {} values, not {}:", layer.size(), n), group.path_of("layer"));
+    for (std::size_t k = 0; k < n; ++k) {
+      if (layer[k] >= static_cast<std::uint32_t>(p.params.layers))
+        group.fail(fmt::format("entry {} is {}, but box.layers is {}:", k, layer[k], p.params.layers),
+                   group.path_of("layer"));
+      p.particles[k].layer = layer[k];
+    }
   }
 }
 

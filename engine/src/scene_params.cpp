@@ -31,6 +31,9 @@ void validate(const PackingParams& p) {
   require_range("box.thickness", p.block.thickness, "m", 1.0e-3, 1.0);
   require_range("box.length", p.box_length, "m", 0.05, 50.0);
   require_range("box.height", p.box_height, "m", 0.02, 10.0);
+  if (p.layers < 1 || p.layers > 16)
+    throw Error(ErrorCode::invalid_input, fmt::format("box.layers = {} is outside [1, 16]", p.layers),
+                ErrorSubject{"box.layers", fmt::format("{}", p.layers), "1"});
   const double diag = std::hypot(p.block.width, p.block.height);
   if (p.box_length < 2.0 * diag)
     throw Error(ErrorCode::invalid_input,
@@ -98,6 +101,12 @@ void validate(const ShearRunParams& p) {
   require_range("loading.load_ramp_time", p.consolidation_ramp_time, "s", 0.0, 100.0);
   require_range("loading.lid_rest_velocity", p.lid_rest_velocity, "m/s", 1.0e-9, 10.0);
   require_range("analysis.window", p.analysis_window, "m", 1.0e-4, 10.0);
+  if (p.packing.layers > 1 && p.fidelity.mode != "polyhedron")
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("box.layers = {} needs fidelity.mode = \"polyhedron\" (prism mode is one block thick; "
+                            "fidelity.mode = \"{}\")",
+                            p.packing.layers, p.fidelity.mode),
+                ErrorSubject{"box.layers", fmt::format("{}", p.packing.layers), "1"});
   require_range("output.snapshot_interval", p.snapshot_interval, "m", 0.0, 10.0);
   if (p.fidelity.max_shear_displacement >= p.packing.box_length)
     throw Error(ErrorCode::invalid_input,
@@ -128,6 +137,7 @@ std::string packing_difference(const PackingParams& a, const PackingParams& b) {
   first(d("box.thickness", a.block.thickness, b.block.thickness));
   first(d("box.length", a.box_length, b.box_length));
   first(d("box.height", a.box_height, b.box_height));
+  if (a.layers != b.layers) first(fmt::format("box.layers: {} vs {}", a.layers, b.layers));
   if (a.seed != b.seed) first(fmt::format("packing.seed: {} vs {}", a.seed, b.seed));
   first(d("packing.porosity", a.target_porosity, b.target_porosity));
   first(d("packing.porosity_tolerance", a.porosity_tolerance, b.porosity_tolerance));

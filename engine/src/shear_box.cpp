@@ -45,9 +45,11 @@ void add_particles(PrismWorld& world, const std::vector<PackedParticle>& particl
 }
 
 void add_particles(World<PolyhedronMode>& world, const std::vector<PackedParticle>& particles, double thickness) {
-  for (const PackedParticle& p : particles)
-    world.add_particle(extruded_polytope(ConvexPolygon(p.vertices.begin(), p.vertices.end()), 0.0, thickness),
+  for (const PackedParticle& p : particles) {
+    const double z0 = p.layer * thickness;
+    world.add_particle(extruded_polytope(ConvexPolygon(p.vertices.begin(), p.vertices.end()), z0, z0 + thickness),
                        thickness, PolyhedronMode::lift(p.velocity), Vec3(0.0, 0.0, p.angular_velocity));
+  }
 }
 
 PackingRegion packing_region(const PackingParams& p) {
@@ -106,8 +108,16 @@ ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double 
   // Front and back: fixed, spanning both halves and their travel (they carry no shear force of
   // the box: the shear force is the x force on the upper half's walls and the lid).
   const double x0 = -flange_length - 2.0 * w, x1 = length + flange_length + 2.0 * w;
-  world.add_fixed_wall("front wall", extruded_polytope(ConvexPolygon::box(x0, -w, x1, top), -w, 0.0));
-  world.add_fixed_wall("back wall", extruded_polytope(ConvexPolygon::box(x0, -w, x1, top), thickness, thickness + w));
+  // Frictionless: they stand for the box plane of prism mode, which holds the blocks in it and
+  // takes no tangential force. With the material's wall friction (0.3) on them, the pseudo-2D
+  // specimen was 12-33 % stronger than in prism mode (docs/performance.md, "Polyhedron against
+  // prism mode"): the blocks' out-of-plane tilt presses them onto these walls.
+  const std::uint32_t front =
+      world.add_fixed_wall("front wall", extruded_polytope(ConvexPolygon::box(x0, -w, x1, top), -w, 0.0));
+  const std::uint32_t back = world.add_fixed_wall(
+      "back wall", extruded_polytope(ConvexPolygon::box(x0, -w, x1, top), thickness, thickness + w));
+  world.set_boundary_friction(front, 0.0);
+  world.set_boundary_friction(back, 0.0);
   return b;
 }
 
@@ -445,7 +455,9 @@ Rest bring_to_rest(const PackingParams& params, std::vector<PackedParticle>& par
 
 }  // namespace
 
-Packing make_packing(const PackingParams& params, const ProgressCallback& progress) {
+namespace {
+// One layer: the packing of prism mode.
+Packing make_layer(const PackingParams& params, const ProgressCallback& progress) {
   validate(params);
   Packing result;
   result.params = params;
@@ -495,6 +507,47 @@ Packing make_packing(const PackingParams& params, const ProgressCallback& progre
   }
   result.reached_target = true;
   return result;
+}
+}  // namespace
+
+// A box of several layers (box.layers > 1, polyhedron mode): one packing of prism mode per layer,
+// side by side across the thickness. Layer 0 is the packing of the same seed in a box one block
+// thick; layer j has the seed s + j · 0x9E3779B97F4A7C15 (mod 2^64), so that the layers are
+// independent draws. The measured values are the layers' means (porosity, surface height) or
+// sums (blocks, simulated times, steps); the rest speed and drift are the largest.
+Packing make_packing(const PackingParams& params, const ProgressCallback& progress) {
+  validate(params);
+  if (params.layers == 1) return make_layer(params, progress);
+  Packing out;
+  out.params = params;
+  out.reached_target = true;
+  const double k = static_cast<double>(params.layers);
+  for (int j = 0; j < params.layers; ++j) {
+    PackingParams one = params;
+    one.layers = 1;
+    one.seed = params.seed + static_cast<std::uint64_t>(j) * 0x9E3779B97F4A7C15ULL;
+    Packing layer = make_layer(one, progress);
+    for (PackedParticle& p : layer.particles) {
+      p.layer = static_cast<std::uint32_t>(j);
+      out.particles.push_back(std::move(p));
+    }
+    out.porosity += layer.porosity / k;
+    out.surface_height += layer.surface_height / k;
+    out.porosity_after_deposition += layer.porosity_after_deposition / k;
+    out.deposition_time += layer.deposition_time;
+    out.vibration_time += layer.vibration_time;
+    out.settle_time += layer.settle_time;
+    out.rest_time += layer.rest_time;
+    out.rest_speed = std::max(out.rest_speed, layer.rest_speed);
+    out.rest_releases += layer.rest_releases;
+    out.rest_drift = std::max(out.rest_drift, layer.rest_drift);
+    out.blocks_placed += layer.blocks_placed;
+    out.blocks_removed += layer.blocks_removed;
+    out.steps += layer.steps;
+    out.particle_steps += layer.particle_steps;
+    out.reached_target = out.reached_target && layer.reached_target;
+  }
+  return out;
 }
 
 }  // namespace rubble

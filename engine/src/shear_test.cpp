@@ -82,7 +82,7 @@ double angle_about_z(double angle) { return angle; }
 // Polyhedron mode (pseudo-2D box): positions, velocities and outlines on the box plane, ω about
 // z; the front and back walls (which lie outside the specimen's thickness) are left out.
 template <class Mode>
-ParticleSnapshot take_snapshot(const World<Mode>& world, double delta, ShearRunSummary& work) {
+ParticleSnapshot take_snapshot(const World<Mode>& world, double delta, ShearRunSummary& work, double box_thickness) {
   ParticleSnapshot s;
   s.shear_displacement = delta;
   s.time = world.time();
@@ -120,7 +120,7 @@ ParticleSnapshot take_snapshot(const World<Mode>& world, double delta, ShearRunS
       s.boundary_vertices.insert(s.boundary_vertices.end(), b.world_shape.begin(), b.world_shape.end());
     } else {
       const Aabb3 box = bounding_box(b.world_shape);
-      if (box.hi.z() <= 0.0 || box.lo.z() >= world.thicknesses().front()) continue;  // front, back
+      if (box.hi.z() <= 0.0 || box.lo.z() >= box_thickness) continue;  // front, back
       const ConvexPolygon outline = box_plane_outline(b.world_shape);
       s.boundary_vertices.insert(s.boundary_vertices.end(), outline.begin(), outline.end());
     }
@@ -339,7 +339,7 @@ class ShearTest {
                                params.fidelity.max_shear_displacement);
     } else {
       t.walls_ = add_shear_box(t.world_, L, params.packing.box_height, region.wall_top,
-                               params.fidelity.max_shear_displacement, params.packing.block.thickness);
+                               params.fidelity.max_shear_displacement, params.packing.box_thickness());
     }
     add_particles(t.world_, packing.particles, params.packing.block.thickness);
     t.configure_breakage();
@@ -431,7 +431,7 @@ class ShearTest {
       : params_(params), world_(e), nominal_time_step_(e.time_step), progress_(progress) {
     result_.params = params;
     const double L = params.packing.box_length;
-    const double t = params.packing.block.thickness;
+    const double t = params.packing.box_thickness();
     overlap_limit_ = kOverlapLimitFraction * std::min(params.packing.block.width, params.packing.block.height);
     full_load_ = params.confining_pressure * L * t;
     start_load_ = std::min(full_load_, params.lid_mass * -e.gravity.y());
@@ -530,7 +530,7 @@ class ShearTest {
     if constexpr (Mode::dim == 2) {
       lid_ = static_cast<int>(world_.add_lid("lid", plate, params_.lid_mass, start_load_));
     } else {
-      const double t = params_.packing.block.thickness;
+      const double t = params_.packing.box_thickness();
       lid_ = static_cast<int>(world_.add_lid("lid", extruded_polytope(plate, 0.0, t), params_.lid_mass, start_load_));
     }
     world_.set_lid_follow(static_cast<std::uint32_t>(lid_), static_cast<int>(walls_.upper_left));
@@ -579,7 +579,7 @@ class ShearTest {
   // The specimen as consolidated, then shearing starts: the upper half moves at δ̇.
   void end_consolidation() {
     const double L = params_.packing.box_length;
-    const double t = params_.packing.block.thickness;
+    const double t = params_.packing.box_thickness();
     ShearRunSummary& sum = result_.summary;
     sum.consolidation_time = world_.time() - st_.t0;
     sum.lid_height_consolidated = lid_height();
@@ -597,7 +597,7 @@ class ShearTest {
     st_.in_sample = false;
     st_.next_snapshot = 0.0;
     if (params_.snapshot_interval > 0.0) {
-      result_.snapshots.push_back(take_snapshot(world_, 0.0, result_.summary));
+      result_.snapshots.push_back(take_snapshot(world_, 0.0, result_.summary, params_.packing.box_thickness()));
       st_.next_snapshot = params_.snapshot_interval;
     }
     st_.phase = Phase::shearing;
@@ -618,7 +618,7 @@ class ShearTest {
   }
   double normal_load(double delta) const {
     const double L = params_.packing.box_length;
-    const double t = params_.packing.block.thickness;
+    const double t = params_.packing.box_thickness();
     return params_.load_mode == LoadMode::area ? params_.confining_pressure * (L - delta) * t : full_load_;
   }
 
@@ -672,7 +672,7 @@ class ShearTest {
   void finish_sample() {
     const Fidelity& fid = params_.fidelity;
     const double L = params_.packing.box_length;
-    const double t = params_.packing.block.thickness;
+    const double t = params_.packing.box_thickness();
     check_overlap(world_, st_.max_ov, params_, "shearing", delta_now());
     const double m = st_.span;
     const double delta = delta_now();
@@ -694,7 +694,7 @@ class ShearTest {
     const double nominal =
         std::min(fid.max_shear_displacement, static_cast<double>(st_.sample + 1) * fid.sample_interval);
     if (params_.snapshot_interval > 0.0 && nominal >= st_.next_snapshot - 0.5 * fid.sample_interval) {
-      result_.snapshots.push_back(take_snapshot(world_, delta, result_.summary));
+      result_.snapshots.push_back(take_snapshot(world_, delta, result_.summary, params_.packing.box_thickness()));
       st_.next_snapshot += params_.snapshot_interval;
     }
     report("shearing", delta, fid.max_shear_displacement);
@@ -780,7 +780,7 @@ double time_per_particle_step(const Packing& packing, const ShearRunParams& para
                   params.fidelity.max_shear_displacement);
   } else {
     add_shear_box(world, params.packing.box_length, params.packing.box_height, region.wall_top,
-                  params.fidelity.max_shear_displacement, params.packing.block.thickness);
+                  params.fidelity.max_shear_displacement, params.packing.box_thickness());
   }
   add_particles(world, packing.particles, params.packing.block.thickness);
   world.run(static_cast<std::uint64_t>(std::max(1, steps / 10)));  // the first contacts, the first list
@@ -794,6 +794,11 @@ double time_per_particle_step(const Packing& packing, const ShearRunParams& para
 ModeCost measure_mode_cost(const Packing& packing, const ShearRunParams& params, int steps) {
   validate(params);
   check_packing(packing, params);
+  if (params.packing.layers != 1)
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("box.layers = {}: prism mode cannot represent this box, there is no cost to compare",
+                            params.packing.layers),
+                ErrorSubject{"box.layers", fmt::format("{}", params.packing.layers), "1"});
   ModeCost c;
   c.prism_ns = time_per_particle_step<PrismMode>(packing, params, steps);
   c.polyhedron_ns = time_per_particle_step<PolyhedronMode>(packing, params, steps);

@@ -223,6 +223,13 @@ void World<Mode>::set_lid_follow(std::uint32_t k, int followed) {
 }
 
 template <class Mode>
+void World<Mode>::set_boundary_friction(std::uint32_t k, double friction) {
+  Boundary<Mode>& b = boundaries_.at(k);
+  require_range(fmt::format("boundary '{}': friction", b.name), friction, "1", 0.0, 10.0);
+  b.friction = friction;
+}
+
+template <class Mode>
 void World<Mode>::set_global_damping(double rate) {
   require_range("global_damping", rate, "1/s", 0.0, 1.0e6);
   params_.global_damping = rate;
@@ -490,6 +497,7 @@ void World<Mode>::compute_contacts(double dt) {
     ContactInput<Mode::dim> in;
     Vec vj = Mode::zero();
     const ContactMaterial* mat;
+    ContactMaterial own;  // a boundary with its own friction
     if (p.with_boundary()) {
       const Boundary<Mode>& b = boundaries_[p.boundary()];
       if (box_[i].overlaps(b.box)) g = Mode::overlap(world_shape_[i], b.world_shape, thickness_[i]);
@@ -499,6 +507,11 @@ void World<Mode>::compute_contacts(double dt) {
         vj = Mode::point_velocity(b.current_velocity, b.angular_velocity, g.point - b.position);
       }
       mat = &wall_material_;
+      if (b.friction >= 0.0) {
+        own = wall_material_;
+        own.friction = b.friction;
+        mat = &own;
+      }
     } else {
       const std::uint32_t j = p.j;
       if (box_[i].overlaps(box_[j]))

@@ -254,7 +254,7 @@ Result run_bed260(const std::string& name, int threads, const Options& opt) {
 // --- bed260_poly_t1: the same settled bed in polyhedron mode ---------------------------------
 //
 // The settled specimen of bed260, each block extruded to a polyhedron over [0, t], the box's
-// walls extruded past it, front and back walls at z = 0 and z = t (the pseudo-2D box), loaded
+// walls extruded past it, frictionless front and back walls at z = 0 and z = t (the pseudo-2D box), loaded
 // and timed exactly like bed260_t1 on one thread.
 Result run_bed260_poly(const std::string& name, const Options& opt) {
   using rubble::Vec3;
@@ -276,8 +276,9 @@ Result run_bed260_poly(const std::string& name, const Options& opt) {
   world.add_fixed_wall("floor", slab(-w, -w, L + w, 0.0, -w, t + w));
   world.add_fixed_wall("left wall", slab(-w, 0.0, 0.0, H, -w, t + w));
   world.add_fixed_wall("right wall", slab(L, 0.0, L + w, H, -w, t + w));
-  world.add_fixed_wall("front wall", slab(-w, -w, L + w, H, -w, 0.0));
-  world.add_fixed_wall("back wall", slab(-w, -w, L + w, H, t, t + w));
+  // Frictionless, as in the shear box: they stand for prism mode's plane.
+  world.set_boundary_friction(world.add_fixed_wall("front wall", slab(-w, -w, L + w, H, -w, 0.0)), 0.0);
+  world.set_boundary_friction(world.add_fixed_wall("back wall", slab(-w, -w, L + w, H, t, t + w)), 0.0);
   for (std::size_t i = 0; i < snap.shapes.size(); ++i)
     world.add_particle(rubble::extruded_polytope(snap.shapes[i], 0.0, snap.thickness[i]), snap.thickness[i],
                        Vec3(snap.velocity[i].x(), snap.velocity[i].y(), 0.0), Vec3(0.0, 0.0, snap.angular_velocity[i]));

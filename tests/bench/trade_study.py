@@ -318,6 +318,15 @@ def plot(out, acc):
     plt.close(fig)
 
 
+def parse_seeds_and_cohesions(ap, args):
+    """--seeds and --cohesions (comma-separated) into lists of int and float, or ap.error."""
+    try:
+        args.seeds = [int(s) for s in args.seeds.split(",") if s]
+        args.cohesions = [float(c) for c in args.cohesions.split(",") if c]
+    except ValueError as e:
+        ap.error(f"--seeds/--cohesions: {e}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sim", default=os.path.join(ROOT, "build", "rubble-sim"))
@@ -335,11 +344,7 @@ def main():
     ap.add_argument("--no-reference", dest="reference", action="store_false",
                     help="skip the converged reference (paper at dt/2 with the adaptive fragment step)")
     args = ap.parse_args()
-    try:
-        args.seeds = [int(s) for s in args.seeds.split(",") if s]
-        args.cohesions = [float(c) for c in args.cohesions.split(",") if c]
-    except ValueError as e:
-        ap.error(f"--seeds/--cohesions: {e}")
+    parse_seeds_and_cohesions(ap, args)
     args.presets = [p for p in args.presets.split(",") if p]
     args.knobs = [] if args.knobs in ("", "none") else args.knobs.split(",")
     for k in args.knobs:

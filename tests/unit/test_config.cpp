@@ -516,6 +516,7 @@ std::vector<Mutation> mutations() {
       {"packing.block.thickness", [](ShearRunParams& p) { p.packing.block.thickness = 0.05; }},
       {"packing.box_length", [](ShearRunParams& p) { p.packing.box_length = 3.0; }},
       {"packing.box_height", [](ShearRunParams& p) { p.packing.box_height = 0.45; }},
+      {"packing.layers", [](ShearRunParams& p) { p.packing.layers = 3; }},
       // Above 2^53: a seed that went through a double would lose its last bits.
       {"packing.seed", [](ShearRunParams& p) { p.packing.seed = 18446744073709551557ull; }},
       {"packing.target_porosity", [](ShearRunParams& p) { p.packing.target_porosity = 0.3; }},

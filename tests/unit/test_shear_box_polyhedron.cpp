@@ -9,6 +9,7 @@
 
 #include "rubble/config.hpp"
 #include "rubble/error.hpp"
+#include "rubble/h5io.hpp"
 #include "rubble/polyhedron_mode.hpp"
 #include "rubble/shear_box.hpp"
 
@@ -163,4 +164,108 @@ TEST(PolyhedronShearBox, BitIdenticalOnOneAndTwoThreads) {
   }
   EXPECT_EQ(one.summary.steps, two.summary.steps);
   EXPECT_EQ(one.summary.engine.contact_evaluations, two.summary.engine.contact_evaluations);
+}
+
+TEST(PolyhedronShearBox, ABoxTwoBlocksThickIsTwoLayersOfBlocksFreeIn3D) {
+  ShearRunParams r = smoke_run("polyhedron", INFINITY);
+  r.packing.layers = 2;
+  r.snapshot_interval = 0.0;
+  r.fidelity.max_shear_displacement = 0.006;
+  r.analysis_window = 0.006;
+  // At rest below 1 cm/s, not 0.1 mm/s: this seed's second layer, at rest in prism mode, has a
+  // block on a slope near the friction angle that the out-of-plane transient of the first 0.6 s
+  // in 3D sets sliding at 2-6 mm/s for seconds (measured; the same packing alone in a box one
+  // block thick does the same). What this test checks is the box, not the rest.
+  r.packing.rest_speed = 0.01;
+  // Prism mode is one block thick.
+  ShearRunParams flat = r;
+  flat.fidelity.mode = "prism";
+  checks::expect_error([&] { validate(flat); }, std::nullopt, {"box.layers = 2", "polyhedron"});
+  // The packing: layer 0 is the one-layer packing of the same seed, layer 1 another draw.
+  const Packing two = make_packing(r.packing);
+  PackingParams single_layer = r.packing;
+  single_layer.layers = 1;
+  const Packing one = make_packing(single_layer);
+  std::size_t in_first = 0;
+  for (const auto& p : two.particles) in_first += p.layer == 0;
+  ASSERT_EQ(in_first, one.particles.size());
+  ASSERT_GT(two.particles.size(), in_first + in_first / 2);
+  for (std::size_t i = 0; i < in_first; ++i) {
+    ASSERT_EQ(two.particles[i].layer, 0u);
+    ASSERT_EQ(two.particles[i].vertices, one.particles[i].vertices) << i;
+  }
+  // Through the packing file and back, layers included.
+  const std::string path = ::testing::TempDir() + "two_layers.h5";
+  write_packing(path, two, to_canonical_json(two.params));
+  const Packing back = read_packing(path);
+  ASSERT_EQ(back.particles.size(), two.particles.size());
+  for (std::size_t i = 0; i < back.particles.size(); ++i) ASSERT_EQ(back.particles[i].layer, two.particles[i].layer);
+  // The run: the load and the shear area are those of a box 2 t thick.
+  const ShearRunResult res = run_shear_test(two, r);
+  const double L = r.packing.box_length, B = 2.0 * r.packing.block.thickness;
+  for (std::size_t k = 0; k < res.series.shear_displacement.size(); ++k) {
+    const double d = res.series.shear_displacement[k];
+    EXPECT_NEAR(res.series.shear_area[k], (L - d) * B, 1e-12);
+  }
+  EXPECT_NEAR(res.series.normal_load.back(), r.confining_pressure * (L - res.series.shear_displacement.back()) * B,
+              0.01 * r.confining_pressure * L * B);
+  EXPECT_EQ(res.summary.initial_particles, two.particles.size());
+  // The specimen is about as dense as the one-layer specimen, and of the same order of strength
+  // per unit thickness: one 6 mm record of each (measured when written: τ̄_R 1.75 kPa for two
+  // layers against 5.2 kPa for one, porosity 0.228 against 0.222; a comparison of the two boxes
+  // needs an ensemble of packings).
+  ShearRunParams r1 = smoke_run("polyhedron", INFINITY);
+  r1.fidelity.max_shear_displacement = 0.006;
+  r1.analysis_window = 0.006;
+  r1.packing = single_layer;
+  const ShearRunResult single = run_shear_test(one, r1);
+  EXPECT_NEAR(res.summary.porosity_consolidated, single.summary.porosity_consolidated, 0.03);
+  EXPECT_GT(res.summary.window.mean_shear_resistance, 0.1 * single.summary.window.mean_shear_resistance);
+  EXPECT_LT(res.summary.window.mean_shear_resistance, 10.0 * single.summary.window.mean_shear_resistance);
+  std::printf("tau_R mean: one layer %.0f Pa, two layers %.0f Pa; porosity %.4f, %.4f\n",
+              single.summary.window.mean_shear_resistance, res.summary.window.mean_shear_resistance,
+              single.summary.porosity_consolidated, res.summary.porosity_consolidated);
+}
+
+TEST(PolyhedronShearBox, BlocksOfTwoLayersMoveAcrossTheThicknessHeldByTheWalls) {
+  // The box two blocks thick, its packing released under gravity: the blocks move across the
+  // thickness (the layers are not glued to their planes: z of the centroids changes) and stay
+  // between the front and back walls.
+  ShearRunParams r = smoke_run("polyhedron", INFINITY);
+  r.packing.layers = 2;
+  const Packing two = make_packing(r.packing);
+  EngineParams e = r.engine;
+  e.time_step = r.fidelity.time_step;
+  World<PolyhedronMode> world(e);
+  const double t = r.packing.block.thickness, B = 2.0 * t;
+  add_shear_box(world, r.packing.box_length, r.packing.box_height, 1.0, 0.0, B);
+  for (const auto& p : two.particles) {
+    const double z0 = p.layer * t;
+    world.add_particle(extruded_polytope(ConvexPolygon(p.vertices.begin(), p.vertices.end()), z0, z0 + t), t);
+  }
+  std::vector<double> z0;
+  for (const Vec3& x : world.positions()) z0.push_back(x.z());
+  world.run(8000);
+  double moved = 0.0, lo = 1.0, hi = -1.0;
+  for (std::size_t i = 0; i < world.particle_count(); ++i) {
+    moved = std::max(moved, std::abs(world.positions()[i].z() - z0[i]));
+    const Aabb3 b = bounding_box(world.world_shapes()[i]);
+    lo = std::min(lo, b.lo.z());
+    hi = std::max(hi, b.hi.z());
+  }
+  std::printf("largest z displacement %.3g m; z extent [%.3g, %.6g] m of [0, %.3g]\n", moved, lo, hi, B);
+  // The front and back walls (boundaries 7 and 8) are frictionless: they stand for the box plane
+  // of prism mode. Their contacts push along the normal only.
+  int wall_contacts = 0;
+  for (const auto& p : world.pairs()) {
+    if (!p.active || !p.with_boundary() || (p.boundary() != 7 && p.boundary() != 8)) continue;
+    ++wall_contacts;
+    EXPECT_LE((p.force - p.force.dot(p.normal) * p.normal).norm(), 1e-12 * p.force.norm());
+  }
+  EXPECT_EQ(world.boundary(7).name, "front wall");
+  EXPECT_EQ(world.boundary(8).friction, 0.0);
+  std::printf("%d active contacts with the front and back walls\n", wall_contacts);
+  EXPECT_GT(moved, 1e-9);
+  EXPECT_GT(lo, -1e-4 * B);
+  EXPECT_LT(hi, B * (1 + 1e-4));
 }

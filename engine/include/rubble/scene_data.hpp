@@ -21,6 +21,7 @@ struct PackedParticle {
   std::vector<Vec2> vertices;  // world frame, counter-clockwise, m
   Vec2 velocity{0.0, 0.0};     // m/s
   double angular_velocity = 0.0;  // rad/s
+  std::uint32_t layer = 0;        // across the box's thickness: z in [layer t, (layer + 1) t]
 };
 
 struct Packing {

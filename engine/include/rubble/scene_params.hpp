@@ -19,6 +19,10 @@ struct PackingParams {
   BlockSpec block;                    // w x h x t of one block, m (t = box thickness)
   double box_length = 0.6;            // L, m
   double box_height = 0.4;            // H, m
+  // The box's thickness in blocks: B = layers x t. 1 is the study's pseudo-2D box; more needs
+  // polyhedron mode (blocks free in 3D), and the packing is `layers` packings of prism mode side
+  // by side across the thickness (docs/model.md, "Polyhedron mode").
+  int layers = 1;
   std::uint64_t seed = 1;             // packing seed
   // How full the box is (docs/model.md, "Specimen preparation", step 3). 0 (the default): the box is
   // filled as in the experiments, with as many blocks as put the surface of the packing at rest
@@ -50,6 +54,7 @@ struct PackingParams {
   EngineParams engine;
 
   bool fills_to_height() const noexcept { return target_porosity == 0.0; }
+  double box_thickness() const noexcept { return layers * block.thickness; }  // B, m
   // Blocks placed: target mode n = round((1 − φ) L H t / V_block); fill mode enough for a
   // surface at H + 2 h at φ = 0.15 (denser than any random packing of these blocks), of which
   // the excess is struck off.

@@ -76,6 +76,10 @@ struct Boundary {
   double load = 0.0;                 // N, total downward force on the rubble, own weight included
   int follow = -1;                   // boundary whose x velocity the lid copies (-1: none)
   bool rotation_free = true;         // false: the lid keeps its orientation (a guided lid)
+  // Particle-boundary friction μ of this boundary; negative: the material's friction_wall.
+  // (Polyhedron mode's pseudo-2D box: 0 on the front and back walls, which stand for the plane
+  // of prism mode.)
+  double friction = -1.0;
 
   // Outputs of the last step: the force and torque (about the centroid) the particles exert.
   Vec contact_force = Mode::zero();          // N
@@ -139,6 +143,8 @@ class World {
   // A free lid rotates under the torque of its contacts (the default); a guided one does not.
   void set_lid_rotation_free(std::uint32_t b, bool free);
   void set_global_damping(double rate);             // 1/s
+  // This boundary's own particle-boundary friction (validated, [0, 10]).
+  void set_boundary_friction(std::uint32_t b, double friction);
   void set_gravity(const Vec& g);
 
   // Breakage (docs/model.md, "Breakage"). Off (c = infinity) unless set: a World models only what its
