@@ -34,4 +34,11 @@ if(TARGET rubble AND TARGET rubble-worker)
                    --stubs ${PROJECT_BINARY_DIR}/proto/python)
   set_tests_properties(service_test_checkpoints PROPERTIES LABELS "service" TIMEOUT 300 RUN_SERIAL TRUE
                        ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
+  # Issue 15 («11»): polyhedron mode through the service, with a real worker.
+  add_test(NAME service_test_polyhedron_campaign
+           COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_polyhedron_campaign.py
+                   --server $<TARGET_FILE:rubble-server> --worker $<TARGET_FILE:rubble-worker>
+                   --stubs ${PROJECT_BINARY_DIR}/proto/python)
+  set_tests_properties(service_test_polyhedron_campaign PROPERTIES LABELS "service" TIMEOUT 300 RUN_SERIAL TRUE
+                       ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
 endif()
