@@ -87,24 +87,38 @@ double largest_point_speed(const World<PolyhedronMode>& world) {
 
 using namespace detail;
 
-ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double height, double top,
-                            double flange_length, double thickness) {
+namespace {
+// The seven walls of the box, from their rectangles in the box plane (`slab` makes a mode's wall
+// of one): the same layout in both modes.
+template <class W, class Slab>
+ShearBoxWalls add_box_walls(W& world, double length, double height, double top, double flange_length, Slab slab) {
   const double w = kWallThickness;
   const double half = 0.5 * height;
-  // The walls of prism mode, deeper than the specimen on both sides.
-  auto slab = [&](double x0, double y0, double x1, double y1) {
-    return extruded_polytope(ConvexPolygon::box(x0, y0, x1, y1), -w, thickness + w);
-  };
-  const Vec3 rest = Vec3::Zero();
+  const auto rest = W::Vec::Zero().eval();
   ShearBoxWalls b;
   b.top = top;
+  // Lower half: floor and end walls up to the shear plane, and the flange beyond x = L that
+  // carries the upper half's overhang (its top face in the shear plane).
   b.floor = world.add_driven_wall("floor", slab(-w, -w, length + w, 0.0), rest);
   b.lower_left = world.add_driven_wall("lower left wall", slab(-w, 0.0, 0.0, half), rest);
   b.lower_right = world.add_driven_wall("lower right wall", slab(length, 0.0, length + w, half), rest);
   b.lower_flange = world.add_driven_wall("lower flange", slab(length, half - w, length + flange_length + w, half), rest);
+  // Upper half: end walls from the shear plane up, and the flange left of x = 0 that slides over
+  // the lower half's exposed top (its bottom face in the shear plane).
   b.upper_left = world.add_driven_wall("upper left wall", slab(-w, half, 0.0, top), rest);
   b.upper_right = world.add_driven_wall("upper right wall", slab(length, half, length + w, top), rest);
   b.upper_flange = world.add_driven_wall("upper flange", slab(-flange_length - w, half, 0.0, half + w), rest);
+  return b;
+}
+}  // namespace
+
+ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double height, double top,
+                            double flange_length, double thickness) {
+  const double w = kWallThickness;
+  // The walls of prism mode, deeper than the specimen on both sides.
+  ShearBoxWalls b = add_box_walls(world, length, height, top, flange_length, [&](double x0, double y0, double x1, double y1) {
+    return extruded_polytope(ConvexPolygon::box(x0, y0, x1, y1), -w, thickness + w);
+  });
   // Front and back: fixed, spanning both halves and their travel (they carry no shear force of
   // the box: the shear force is the x force on the upper half's walls and the lid).
   const double x0 = -flange_length - 2.0 * w, x1 = length + flange_length + 2.0 * w;
@@ -123,24 +137,7 @@ ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double 
 
 ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top,
                             double flange_length) {
-  const double w = kWallThickness;
-  const double half = 0.5 * height;
-  const auto slab = &ConvexPolygon::box;
-  const Vec2 rest{0.0, 0.0};
-  ShearBoxWalls b;
-  b.top = top;
-  // Lower half: floor and end walls up to the shear plane, and the flange beyond x = L that
-  // carries the upper half's overhang (its top face in the shear plane).
-  b.floor = world.add_driven_wall("floor", slab(-w, -w, length + w, 0.0), rest);
-  b.lower_left = world.add_driven_wall("lower left wall", slab(-w, 0.0, 0.0, half), rest);
-  b.lower_right = world.add_driven_wall("lower right wall", slab(length, 0.0, length + w, half), rest);
-  b.lower_flange = world.add_driven_wall("lower flange", slab(length, half - w, length + flange_length + w, half), rest);
-  // Upper half: end walls from the shear plane up, and the flange left of x = 0 that slides over
-  // the lower half's exposed top (its bottom face in the shear plane).
-  b.upper_left = world.add_driven_wall("upper left wall", slab(-w, half, 0.0, top), rest);
-  b.upper_right = world.add_driven_wall("upper right wall", slab(length, half, length + w, top), rest);
-  b.upper_flange = world.add_driven_wall("upper flange", slab(-flange_length - w, half, 0.0, half + w), rest);
-  return b;
+  return add_box_walls(world, length, height, top, flange_length, &ConvexPolygon::box);
 }
 
 // ---- porosity --------------------------------------------------------------------------------
