@@ -485,6 +485,13 @@ std::vector<double> flatten_xyz(const std::vector<Vec2>& points) {
   return flat;
 }
 
+std::vector<double> flatten(const std::vector<Vec3>& points) {
+  std::vector<double> flat;
+  flat.reserve(3 * points.size());
+  for (const Vec3& p : points) flat.insert(flat.end(), {p.x(), p.y(), p.z()});
+  return flat;
+}
+
 std::vector<Vec2> unflatten(const std::vector<double>& flat) {
   std::vector<Vec2> points(flat.size() / 2);
   for (std::size_t k = 0; k < points.size(); ++k) points[k] = Vec2(flat[2 * k], flat[2 * k + 1]);
@@ -740,6 +747,45 @@ std::size_t boundary_count(const ParticleSnapshot& s) {
   return s.boundary_offset.empty() ? 0 : s.boundary_offset.size() - 1;
 }
 
+// XDMF's mixed topology of polyhedra: per particle 16 (the polyhedron type), its face count,
+// then per face its corner count and corner rows. Offsets are already validated.
+std::vector<std::int64_t> mixed_polyhedra(const ParticleSnapshot::Solid& s) {
+  std::vector<std::int64_t> topology;
+  for (std::size_t k = 0; k + 1 < s.face_offset.size(); ++k) {
+    topology.push_back(16);
+    topology.push_back(s.face_offset[k + 1] - s.face_offset[k]);
+    for (std::uint32_t f = s.face_offset[k]; f < s.face_offset[k + 1]; ++f) {
+      topology.push_back(s.loop_offset[f + 1] - s.loop_offset[f]);
+      for (std::uint32_t v = s.loop_offset[f]; v < s.loop_offset[f + 1]; ++v) topology.push_back(s.loop[v]);
+    }
+  }
+  return topology;
+}
+
+void put_solids(const Node& parent, const ParticleSnapshot::Solid& s) {
+  const Node group = create_group(parent, "solid");
+  std::vector<double> orientation;
+  orientation.reserve(4 * s.orientation.size());
+  for (const auto& q : s.orientation) orientation.insert(orientation.end(), q.begin(), q.end());
+  put_dataset(group, "position", flatten(s.position), 3, "m", "centroid");
+  put_dataset(group, "velocity", flatten(s.velocity), 3, "m/s", "centroid velocity");
+  put_dataset(group, "angular_velocity", flatten(s.angular_velocity), 3, "rad/s", "world frame");
+  put_dataset(group, "orientation", orientation, 4, "1",
+              "unit quaternion (w, x, y, z) turning the body's principal frame into the world frame");
+  put_dataset(group, "vertex_offset", s.vertex_offset, 0, "1",
+              "particle k's corners are rows vertex_offset[k] to vertex_offset[k+1]-1 of vertices");
+  put_dataset(group, "vertices", flatten(s.vertices), 3, "m", "corners, world frame");
+  put_dataset(group, "face_offset", s.face_offset, 0, "1",
+              "particle k's faces are face_offset[k] to face_offset[k+1]-1");
+  put_dataset(group, "loop_offset", s.loop_offset, 0, "1",
+              "face f's corners are loop[loop_offset[f]] to loop[loop_offset[f+1]-1]");
+  put_dataset(group, "loop", s.loop, 0, "1",
+              "rows of vertices, each face counter-clockwise seen from outside");
+  put_dataset(group, "xdmf_topology", mixed_polyhedra(s), 0, "1",
+              "XDMF mixed topology: per particle 16 (polyhedron), face count, per face its corner count "
+              "and corner rows");
+}
+
 void put_snapshot(const Node& parent, std::size_t k, const ParticleSnapshot& s) {
   const Node group = create_group(parent, snapshot_name(k));
   put_attribute(group, "shear_displacement", s.shear_displacement);
@@ -771,6 +817,7 @@ void put_snapshot(const Node& parent, std::size_t k, const ParticleSnapshot& s) 
   if (boundary_count(s) > 0)
     put_dataset(group, "xdmf_boundary_topology", mixed_polygons(boundary_offsets), 0, "1",
                 "XDMF mixed topology of the boundary outlines");
+  if (!s.solid.empty()) put_solids(group, s.solid);
 }
 
 void put_snapshots(const Node& root, const std::vector<ParticleSnapshot>& snapshots) {
@@ -807,6 +854,39 @@ void check_outline_offsets(const std::string& file, const std::string& what,
                                 static_cast<std::int64_t>(offsets[k + 1]) - offsets[k]));
 }
 
+// An offset list over `items` items into `total` rows: starts at 0, ends at total, each item at
+// least `least` rows.
+void check_offsets(const std::string& file, const std::string& what, const std::vector<std::uint32_t>& offsets,
+                   std::size_t items, std::size_t total, std::uint32_t least) {
+  if (offsets.size() != items + 1 || offsets.front() != 0 || offsets.back() != total)
+    invalid(file, fmt::format("{}: {} offsets for {} items of {} rows", what, offsets.size(), items, total));
+  for (std::size_t k = 0; k + 1 < offsets.size(); ++k)
+    if (offsets[k + 1] < offsets[k] + least)
+      invalid(file, fmt::format("{}: item {} has {} rows (at least {})", what, k,
+                                static_cast<std::int64_t>(offsets[k + 1]) - offsets[k], least));
+}
+
+void check_solids(const std::string& file, const std::string& what, const ParticleSnapshot::Solid& s,
+                  std::size_t n) {
+  const std::pair<const char*, std::size_t> sizes[] = {{"position", s.position.size()},
+                                                       {"velocity", s.velocity.size()},
+                                                       {"angular_velocity", s.angular_velocity.size()},
+                                                       {"orientation", s.orientation.size()}};
+  for (const auto& [name, size] : sizes)
+    if (size != n) invalid(file, fmt::format("{}: {} has {} entries for {} particles", what, name, size, n));
+  if (s.loop_offset.empty()) invalid(file, fmt::format("{}: loop_offset is empty", what));
+  check_offsets(file, what + " vertex_offset", s.vertex_offset, n, s.vertices.size(), 4);
+  check_offsets(file, what + " face_offset", s.face_offset, n, s.loop_offset.size() - 1, 4);
+  check_offsets(file, what + " loop_offset", s.loop_offset, s.loop_offset.size() - 1, s.loop.size(), 3);
+  // Each face's corners belong to its own particle.
+  for (std::size_t k = 0; k < n; ++k)
+    for (std::uint32_t f = s.face_offset[k]; f < s.face_offset[k + 1]; ++f)
+      for (std::uint32_t v = s.loop_offset[f]; v < s.loop_offset[f + 1]; ++v)
+        if (s.loop[v] < s.vertex_offset[k] || s.loop[v] >= s.vertex_offset[k + 1])
+          invalid(file, fmt::format("{}: face {} of particle {} names corner {} of another particle", what, f, k,
+                                    s.loop[v]));
+}
+
 void check_snapshot(const std::string& file, std::size_t k, const ParticleSnapshot& s) {
   const std::string what = "snapshot " + snapshot_name(k);
   const std::size_t n = s.id.size();
@@ -822,6 +902,7 @@ void check_snapshot(const std::string& file, std::size_t k, const ParticleSnapsh
     invalid(file, fmt::format("{}: boundary_vertices without boundary_offset", what));
   check_outline_offsets(file, what + " boundaries", s.boundary_offset, s.boundary_vertices.size(),
                         boundary_count(s));
+  if (!s.solid.empty()) check_solids(file, what + " solid", s.solid, n);
 }
 
 // ---- XDMF ----------------------------------------------------------------------------------
@@ -883,12 +964,33 @@ std::string polygon_grid_head(const HeavyData& h5, const char* name, std::size_t
       h5.item(fmt::format("{} 2", vertices), "Float", 8, vertex_dataset));
 }
 
+// Polyhedron mode: a uniform grid of polyhedron cells (XDMF 3; VTK's vtkXdmf3Reader, ParaView's
+// "Xdmf3 Reader") on XYZ corners.
+std::string polyhedron_grid_head(const HeavyData& h5, const ParticleSnapshot::Solid& s) {
+  const std::size_t cells = s.position.size();
+  const std::size_t entries = 2 * cells + (s.loop_offset.size() - 1) + s.loop.size();
+  return fmt::format(
+      "        <Grid Name=\"particles\" GridType=\"Uniform\">\n"
+      "          <Topology TopologyType=\"Mixed\" NumberOfElements=\"{}\">\n            {}\n          "
+      "</Topology>\n"
+      "          <Geometry GeometryType=\"XYZ\">\n            {}\n          </Geometry>\n",
+      cells, h5.item(std::to_string(entries), "Int", 8, "solid/xdmf_topology"),
+      h5.item(fmt::format("{} 3", s.vertices.size()), "Float", 8, "solid/vertices"));
+}
+
 std::string particle_grid(const HeavyData& h5, const ParticleSnapshot& s) {
   const std::size_t n = s.id.size();
   const std::string cells = std::to_string(n);
-  std::string xml = polygon_grid_head(h5, "particles", n, s.vertices.size(), "xdmf_topology", "vertices");
-  xml += cell_attribute(h5, "velocity", "Vector", cells + " 3", "Float", 8, "velocity3");
-  xml += cell_attribute(h5, "angular_velocity", "Scalar", cells, "Float", 8, "angular_velocity");
+  std::string xml;
+  if (s.solid.empty()) {
+    xml = polygon_grid_head(h5, "particles", n, s.vertices.size(), "xdmf_topology", "vertices");
+    xml += cell_attribute(h5, "velocity", "Vector", cells + " 3", "Float", 8, "velocity3");
+    xml += cell_attribute(h5, "angular_velocity", "Scalar", cells, "Float", 8, "angular_velocity");
+  } else {
+    xml = polyhedron_grid_head(h5, s.solid);
+    xml += cell_attribute(h5, "velocity", "Vector", cells + " 3", "Float", 8, "solid/velocity");
+    xml += cell_attribute(h5, "angular_velocity", "Vector", cells + " 3", "Float", 8, "solid/angular_velocity");
+  }
   xml += cell_attribute(h5, "generation", "Scalar", cells, "Int", 4, "generation");
   xml += cell_attribute(h5, "mean_stress", "Scalar", cells, "Float", 8, "mean_stress");
   // Ids stay far below 2^63, so the uint64 dataset reads exactly as XDMF's signed Int 8.

@@ -70,17 +70,41 @@ std::vector<double> mean_stresses(const World<Mode>& world, std::uint64_t& conta
   return p;
 }
 
-// Polyhedron mode in the pseudo-2D box: a shape's outline on the box plane (what prism mode
-// stores; the 3D faces of a thick box are not written yet).
+// Polyhedron mode: a shape's outline on the box plane (what prism mode stores; the bodies
+// themselves go into ParticleSnapshot::solid).
 ConvexPolygon box_plane_outline(const Polytope& s) {
   return project_outline(to_polyhedron(s), BasePlane::from_normal(Vec3::UnitZ()));
 }
 double angle_about_z(const Eigen::Quaterniond& q) { return 2.0 * std::atan2(q.z(), q.w()); }
 double angle_about_z(double angle) { return angle; }
 
+// The bodies in 3D: state, orientation and each polytope's corners and face loops as placed.
+void take_solids(const World<PolyhedronMode>& world, ParticleSnapshot::Solid& out) {
+  const std::size_t n = world.particle_count();
+  out.position = world.positions();
+  out.velocity = world.velocities();
+  out.angular_velocity = world.angular_velocities();
+  out.orientation.reserve(n);
+  for (const Eigen::Quaterniond& q : world.orientations()) out.orientation.push_back({q.w(), q.x(), q.y(), q.z()});
+  out.vertex_offset.assign(1, 0);
+  out.face_offset.assign(1, 0);
+  out.loop_offset.assign(1, 0);
+  for (const Polytope& p : world.world_shapes()) {
+    const auto first = static_cast<std::uint32_t>(out.vertices.size());
+    out.vertices.insert(out.vertices.end(), p.vertices.begin(), p.vertices.end());
+    for (int f = 0; f < p.face_count(); ++f) {
+      for (std::uint16_t k = p.face_start[f]; k < p.face_start[f + 1]; ++k) out.loop.push_back(first + p.face_vertex[k]);
+      out.loop_offset.push_back(static_cast<std::uint32_t>(out.loop.size()));
+    }
+    out.vertex_offset.push_back(static_cast<std::uint32_t>(out.vertices.size()));
+    out.face_offset.push_back(static_cast<std::uint32_t>(out.loop_offset.size() - 1));
+  }
+}
+
 // Snapshot work is counted in the summary: none of it happens when snapshots are off.
-// Polyhedron mode (pseudo-2D box): positions, velocities and outlines on the box plane, ω about
-// z; the front and back walls (which lie outside the specimen's thickness) are left out.
+// Polyhedron mode: positions, velocities and outlines on the box plane, ω about z, and the
+// bodies in 3D (`solid`); the front and back walls (which lie outside the specimen's thickness)
+// are left out.
 template <class Mode>
 ParticleSnapshot take_snapshot(const World<Mode>& world, double delta, ShearRunSummary& work, double box_thickness) {
   ParticleSnapshot s;
@@ -99,6 +123,7 @@ ParticleSnapshot take_snapshot(const World<Mode>& world, double delta, ShearRunS
       s.velocity.push_back(world.velocities()[i].template head<2>());
       s.angular_velocity.push_back(world.angular_velocities()[i].z());
     }
+    take_solids(world, s.solid);
   }
   s.mean_stress = mean_stresses(world, work.snapshot_contacts);
   ++work.snapshots;

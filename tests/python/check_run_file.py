@@ -7,7 +7,10 @@ shape and unit, and the values are checked against each other (all series one le
 monotone and ending at the vertex count, breakage columns as long as `count`, the summary
 consistent with the series). The XDMF is then read by vtkXdmfReader and vtkXdmf3Reader; each
 time step must have as many polygon cells as its snapshot has particles, with the cell arrays
-velocity, generation and mean_stress.
+velocity, generation and mean_stress. A run in polyhedron mode (snapshots with a `solid` group)
+is checked in 3D: closed, outward face loops whose volume centroids are the stored positions,
+unit quaternions, and one VTK polyhedron per particle with the same volume (vtkXdmf3Reader only:
+XDMF 2 has no polyhedron cells).
 
     /usr/bin/python3 tests/python/check_run_file.py RUN.h5 [--xdmf RUN.xdmf] [--no-vtk]
     /usr/bin/python3 tests/python/check_run_file.py PACKING.h5
@@ -108,8 +111,17 @@ PACKING_PARTICLES = {
     "angular_velocity": ("rad/s", "f", 0),
 }
 
+# Polyhedron mode: /snapshots/NNNNNN/solid (rows: n particles, m3 corners, F faces, L loop entries).
+SOLID = {
+    "position": ("m", "f", 3, "n"), "velocity": ("m/s", "f", 3, "n"), "angular_velocity": ("rad/s", "f", 3, "n"),
+    "orientation": ("1", "f", 4, "n"), "vertex_offset": ("1", "u", 0, "n+1"), "vertices": ("m", "f", 3, None),
+    "face_offset": ("1", "u", 0, "n+1"), "loop_offset": ("1", "u", 0, None), "loop": ("1", "u", 0, None),
+    "xdmf_topology": ("1", "i", 0, None),
+}
+
 XDMF_CELL_ARRAYS = ("velocity", "generation", "mean_stress")
 VTK_POLYGON = 7
+VTK_POLYHEDRON = 42
 
 
 class CheckError(Exception):
@@ -481,6 +493,12 @@ def check_snapshot(c, g):
         c.expect(np.all((p >= lo - 1e-12) & (p <= hi + 1e-12)),
                  f"{g.name}/position lies outside its particle's outline")
     summary = dict(attrs, n=n, m=m, b=b)
+    if "solid" in g:
+        solid = check_solid(c, g["solid"], n, data)
+        if solid is not None:
+            summary["solid"] = solid
+        else:
+            summary["solid_failed"] = True  # reported; the VTK side is not compared with it
     if data["vertex_offset"] is not None:
         summary["cell_sizes"] = np.diff(data["vertex_offset"].astype(np.int64)).tolist()
     for name in ("generation", "mean_stress", "id", "angular_velocity"):
@@ -492,6 +510,94 @@ def check_snapshot(c, g):
         summary["bounds"] = [float(data["vertices"][:, 0].min()), float(data["vertices"][:, 0].max()),
                              float(data["vertices"][:, 1].min()), float(data["vertices"][:, 1].max())]
     return summary
+
+
+def expected_polyhedron_topology(face_offset, loop_offset, loop):
+    """XDMF mixed topology of polyhedra: 16, face count, then per face its corner count and rows."""
+    import numpy as np
+    out = []
+    for k in range(len(face_offset) - 1):
+        out += [16, int(face_offset[k + 1] - face_offset[k])]
+        for f in range(int(face_offset[k]), int(face_offset[k + 1])):
+            a, b = int(loop_offset[f]), int(loop_offset[f + 1])
+            out += [b - a] + [int(v) for v in loop[a:b]]
+    return np.array(out, np.int64)
+
+
+def polyhedron_volume_centroid(corners, loops):
+    """Volume and centroid of a closed polyhedron from its face loops (fans of tetrahedra on the
+    origin of `corners`' first row, divergence theorem)."""
+    import numpy as np
+    o = corners[0]
+    volume, moment = 0.0, np.zeros(3)
+    for loop in loops:
+        p = corners[loop] - o
+        for j in range(1, len(loop) - 1):
+            v = np.dot(p[0], np.cross(p[j], p[j + 1])) / 6.0
+            volume += v
+            moment += v * (p[0] + p[j] + p[j + 1]) / 4.0
+    return volume, o + moment / volume if volume else o
+
+
+def check_solid(c, g, n, flat):
+    """Checks /snapshots/NNNNNN/solid (polyhedron mode) against itself and against the box-plane
+    fields `flat` of the same snapshot; returns what the VTK check compares against."""
+    import numpy as np
+    where = g.name
+    rows = {"n": n, "n+1": n + 1, None: None}
+    d = {name: read_dataset(c, g, name, unit, kind, cols, rows=rows[rel])
+         for name, (unit, kind, cols, rel) in SOLID.items()}
+    if any(v is None for v in d.values()):
+        return None
+    vo, fo, lo, loop, corners = d["vertex_offset"], d["face_offset"], d["loop_offset"], d["loop"], d["vertices"]
+    ok = c.expect(vo[0] == 0 and vo[-1] == len(corners) and np.all(np.diff(vo.astype(np.int64)) >= 4),
+                  f"{where}/vertex_offset does not run from 0 to {len(corners)} in steps of at least 4")
+    ok &= c.expect(fo[0] == 0 and fo[-1] == len(lo) - 1 and np.all(np.diff(fo.astype(np.int64)) >= 4),
+                   f"{where}/face_offset does not run from 0 to {len(lo) - 1} in steps of at least 4")
+    ok &= c.expect(lo[0] == 0 and lo[-1] == len(loop) and np.all(np.diff(lo.astype(np.int64)) >= 3),
+                   f"{where}/loop_offset does not run from 0 to {len(loop)} in steps of at least 3")
+    if not ok:
+        return None
+    c.expect(np.array_equal(d["xdmf_topology"], expected_polyhedron_topology(fo, lo, loop)),
+             f"{where}/xdmf_topology does not match face_offset, loop_offset and loop")
+    c.expect(np.allclose(np.linalg.norm(d["orientation"], axis=1), 1.0, atol=1e-12, rtol=0),
+             f"{where}/orientation holds quaternions that are not unit")
+    volumes = []
+    for k in range(n):
+        loops = [loop[lo[f]:lo[f + 1]].astype(np.int64) for f in range(fo[k], fo[k + 1])]
+        if not c.expect(all(((l >= vo[k]) & (l < vo[k + 1])).all() for l in loops),
+                        f"{where}: a face of particle {k} names corners of another particle"):
+            return None
+        # Closed and consistently oriented: every directed edge has its reverse exactly once.
+        edges = [(int(l[j]), int(l[(j + 1) % len(l)])) for l in loops for j in range(len(l))]
+        if not c.expect(len(set(edges)) == len(edges) and all((b, a) in set(edges) for a, b in edges),
+                        f"{where}: particle {k}'s faces are not a closed, consistently oriented surface"):
+            return None
+        volume, centroid = polyhedron_volume_centroid(corners, loops)
+        size = np.ptp(corners[vo[k]:vo[k + 1]], axis=0).max()
+        if not c.expect(volume > 0, f"{where}: particle {k} has volume {volume} (faces inward?)"):
+            return None
+        c.expect(np.allclose(centroid, d["position"][k], atol=1e-9 * size, rtol=0),
+                 f"{where}: particle {k}'s faces have their centroid at {centroid}, position says {d['position'][k]}")
+        volumes.append(volume)
+        if flat.get("vertices") is not None and flat.get("vertex_offset") is not None:
+            # Its outline on the box plane spans the same x and y as its corners.
+            outline = flat["vertices"][flat["vertex_offset"][k]:flat["vertex_offset"][k + 1]]
+            mine = corners[vo[k]:vo[k + 1], :2]
+            c.expect(np.allclose(outline.min(axis=0), mine.min(axis=0), atol=1e-12 * size, rtol=0) and
+                     np.allclose(outline.max(axis=0), mine.max(axis=0), atol=1e-12 * size, rtol=0),
+                     f"{where}: particle {k}'s box-plane outline does not span its corners' x and y")
+    for name, cols in (("position", 2), ("velocity", 2)):
+        if flat.get(name) is not None:
+            c.expect(np.array_equal(d[name][:, :cols], flat[name]), f"{where}/{name} differs from the box plane's")
+    if flat.get("angular_velocity") is not None:
+        c.expect(np.array_equal(d["angular_velocity"][:, 2], flat["angular_velocity"]),
+                 f"{where}/angular_velocity's z differs from the box plane's angular_velocity")
+    return {"m": len(corners), "volume_sum": float(np.sum(volumes)),
+            "velocity_sum": d["velocity"].sum(axis=0).tolist(),
+            "angular_velocity_sum": d["angular_velocity"].sum(axis=0).tolist(),
+            "faces": np.diff(fo.astype(np.int64)).tolist(),
+            "bounds": [float(v) for a in range(3) for v in (corners[:, a].min(), corners[:, a].max())]}
 
 
 def check_snapshots(c, f):
@@ -584,14 +690,20 @@ def check_xdmf_structure(c, xdmf, h5_path, snapshots):
             topo = particles.find("./Topology")
             c.expect(topo.get("TopologyType") == "Mixed" and int(topo.get("NumberOfElements")) == s["n"],
                      f"{xdmf}: particles topology is not Mixed with {s['n']} elements")
-            c.expect(particles.find("./Geometry").get("GeometryType") == "XY", f"{xdmf}: geometry is not XY")
+            geometry = "XYZ" if "solid" in s or "solid_failed" in s else "XY"
+            c.expect(particles.find("./Geometry").get("GeometryType") == geometry,
+                     f"{xdmf}: geometry is not {geometry}")
 
 
 def check_xdmf_with_vtk(c, xdmf, snapshots):
     """Reads the XDMF with every VTK XDMF reader there is, in a child process; returns the
     reader classes that were used."""
-    child = subprocess.run([sys.executable, os.path.abspath(__file__), "--vtk-read", os.path.abspath(xdmf)],
-                           capture_output=True, text=True, timeout=600)
+    # Polyhedron cells are XDMF 3: the XDMF 2 reader (vtkXdmfReader) has no such cell type.
+    solid = any("solid" in s or "solid_failed" in s for s in snapshots)
+    command = [sys.executable, os.path.abspath(__file__), "--vtk-read", os.path.abspath(xdmf)]
+    if solid:
+        command += ["--vtk-reader", "vtkXdmf3Reader"]
+    child = subprocess.run(command, capture_output=True, text=True, timeout=600)
     if child.returncode != 0:
         c.fail(f"{xdmf}: the VTK read failed (exit {child.returncode}): {child.stderr.strip()[-2000:]}")
         return []
@@ -628,6 +740,11 @@ def check_vtk_step(c, where, step, s):
         return
     p = particles[0]
     c.expect(p["cells"] == s["n"], f"{where}: {p['cells']} cells, snapshot has {s['n']} particles")
+    if "solid_failed" in s:
+        return
+    if "solid" in s:
+        check_vtk_solid(c, where, p, s)
+        return
     c.expect(p["points"] == s["m"], f"{where}: {p['points']} points, snapshot has {s['m']} vertices")
     c.expect(set(p["cell_types"]) <= {VTK_POLYGON},
              f"{where}: cell types {p['cell_types']}, expected polygons ({VTK_POLYGON})")
@@ -657,6 +774,33 @@ def check_vtk_step(c, where, step, s):
              f"{where}: field shear_displacement {field} differs from the snapshot's {s.get('shear_displacement')}")
 
 
+def check_vtk_solid(c, where, p, s):
+    """Polyhedron mode: one VTK polyhedron per particle with the solid's corners, faces, volume
+    and vector arrays."""
+    solid = s["solid"]
+    close = lambda a, b: all(math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-9) for x, y in zip(a, b))
+    c.expect(p["points"] == solid["m"], f"{where}: {p['points']} points, the solid has {solid['m']} corners")
+    c.expect(set(p["cell_types"]) == {VTK_POLYHEDRON},
+             f"{where}: cell types {p['cell_types']}, expected polyhedra ({VTK_POLYHEDRON})")
+    c.expect(p.get("cell_faces") == solid["faces"], f"{where}: face counts per cell differ from face_offset")
+    c.expect(math.isclose(p.get("volume_sum", math.nan), solid["volume_sum"], rel_tol=1e-9),
+             f"{where}: VTK's cell volumes sum to {p.get('volume_sum')} m^3, the faces in the .h5 to "
+             f"{solid['volume_sum']} m^3")
+    c.expect(close(p["bounds"], solid["bounds"]), f"{where}: bounds {p['bounds']} differ from the corners' "
+             f"{solid['bounds']}")
+    arrays = p["cell_arrays"]
+    for name in XDMF_CELL_ARRAYS + ("angular_velocity", "id"):
+        c.expect(name in arrays, f"{where}: no cell array {name}")
+    for name in ("velocity", "angular_velocity"):
+        if name in arrays:
+            c.expect(arrays[name]["components"] == 3 and close(arrays[name]["sum"], solid[name + "_sum"]),
+                     f"{where}: {name} sums to {arrays[name]['sum']}, the solid's to {solid[name + '_sum']}")
+    for name in ("generation", "mean_stress", "id"):
+        if name in arrays and name + "_sum" in s:
+            c.expect(math.isclose(arrays[name]["sum"][0], s[name + "_sum"], rel_tol=1e-9, abs_tol=1e-9),
+                     f"{where}: {name} sums to {arrays[name]['sum'][0]}, the .h5 to {s[name + '_sum']}")
+
+
 # ---- The VTK side (child process) ---------------------------------------------------------
 
 def _vtk_readers():
@@ -682,6 +826,14 @@ def _describe_block(name, grid):
         sizes.append(grid.GetCell(k).GetNumberOfPoints())
     block["cell_types"] = sorted(types)
     block["cell_sizes"] = sizes
+    if types == {42}:  # polyhedra: their face counts and VTK's own volumes
+        from vtkmodules.vtkFiltersVerdict import vtkCellSizeFilter
+        block["cell_faces"] = [grid.GetCell(k).GetNumberOfFaces() for k in range(grid.GetNumberOfCells())]
+        sizer = vtkCellSizeFilter()
+        sizer.SetInputData(grid)
+        sizer.Update()
+        volume = sizer.GetOutput().GetCellData().GetArray("Volume")
+        block["volume_sum"] = float(vtk_to_numpy(volume).sum()) if volume is not None else None
     cd = grid.GetCellData()
     for k in range(cd.GetNumberOfArrays()):
         a = cd.GetArray(k)
@@ -710,9 +862,11 @@ def _leaves(data, name=""):
     return [(name, data)]
 
 
-def vtk_read(xdmf):
+def vtk_read(xdmf, only=None):
     from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline as SDDP
     readers, missing = _vtk_readers()
+    if only:
+        readers = {name: cls for name, cls in readers.items() if name in only}
     report = {"readers": {}, "missing": missing}
     for name, cls in readers.items():
         reader = cls()
@@ -739,9 +893,10 @@ def main(argv=None):
     parser.add_argument("--xdmf", help="the run's XDMF (default: FILE with .xdmf)")
     parser.add_argument("--no-vtk", action="store_true", help="skip reading the XDMF with VTK")
     parser.add_argument("--vtk-read", metavar="XDMF", help=argparse.SUPPRESS)
+    parser.add_argument("--vtk-reader", action="append", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.vtk_read:
-        vtk_read(args.vtk_read)
+        vtk_read(args.vtk_read, args.vtk_reader)
         return 0
     if not args.file:
         parser.error("a file is required")

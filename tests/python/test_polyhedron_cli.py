@@ -75,7 +75,21 @@ def test_a_polyhedron_run_says_what_it_costs_and_writes_a_readable_run_file(tmp)
             raise AssertionError(f"preset {f['meta'].attrs['preset']!r}, expected 'smoke+custom'")
         if f["summary"].attrs["initial_particles"] != g["summary"].attrs["initial_particles"]:
             raise AssertionError("the two modes did not start from the same packing")
-    print(f"run file read back: {len(result['snapshots'])} snapshots")
+    # The bodies in 3D (check_run_file has checked each against its faces, and VTK's
+    # polyhedra against them): every snapshot has them, read by the XDMF 3 reader, and breakage
+    # conserves their volume, snapshot to snapshot.
+    snapshots = result["snapshots"]
+    if not all("solid" in s for s in snapshots):
+        raise AssertionError("a snapshot of the polyhedron run has no /solid group")
+    if result["xdmf_readers"] != ["vtkXdmf3Reader"]:
+        raise AssertionError(f"XDMF read by {result['xdmf_readers']}, expected vtkXdmf3Reader")
+    volumes = [s["solid"]["volume_sum"] for s in snapshots]
+    if result["breakage_count"] == 0 or snapshots[-1]["n"] <= snapshots[0]["n"]:
+        raise AssertionError(f"nothing broke between the snapshots ({result['breakage_count']} events)")
+    if max(volumes) - min(volumes) > 1e-9 * volumes[0]:
+        raise AssertionError(f"the particles' volume changed over the run: {volumes}")
+    print(f"run file read back: {len(snapshots)} snapshots of {snapshots[0]['n']} -> {snapshots[-1]['n']} "
+          f"polyhedra, volume {volumes[0]:.6g} m^3 throughout")
 
 
 def test_a_polyhedron_run_refuses_checkpoints_and_a_bad_mode_is_named(tmp):

@@ -19,6 +19,7 @@
 
 #include "rubble/error.hpp"
 #include "rubble/h5io.hpp"
+#include "rubble/polyhedron_mode.hpp"
 #include "rubble/rng.hpp"
 #include "rubble/version.hpp"
 #include "expect_error.hpp"
@@ -426,6 +427,53 @@ TEST_F(H5io, RunWithUnequalSeriesIsRefusedBeforeWriting) {
   run.series.floor_force.pop_back();
   expect_error([&] { write_run(path("run.h5"), run, synthetic_meta()); }, ErrorCode::invalid_input,
                {path("run.h5"), "floor_force", "49"});
+  EXPECT_EQ(listing(), "");
+}
+
+// Polyhedron mode's bodies for a synthetic snapshot: each outline extruded over [0, 0.1] m.
+void add_solids(ParticleSnapshot& s) {
+  ParticleSnapshot::Solid& out = s.solid;
+  out.vertex_offset = out.face_offset = out.loop_offset = {0};
+  for (std::size_t k = 0; k + 1 < s.vertex_offset.size(); ++k) {
+    const ConvexPolygon outline(s.vertices.begin() + s.vertex_offset[k], s.vertices.begin() + s.vertex_offset[k + 1]);
+    const Polytope p = extruded_polytope(outline, 0.0, 0.1);
+    const auto first = static_cast<std::uint32_t>(out.vertices.size());
+    out.vertices.insert(out.vertices.end(), p.vertices.begin(), p.vertices.end());
+    for (int f = 0; f < p.face_count(); ++f) {
+      for (int j = p.face_start[f]; j < p.face_start[f + 1]; ++j) out.loop.push_back(first + p.face_vertex[j]);
+      out.loop_offset.push_back(static_cast<std::uint32_t>(out.loop.size()));
+    }
+    out.vertex_offset.push_back(static_cast<std::uint32_t>(out.vertices.size()));
+    out.face_offset.push_back(static_cast<std::uint32_t>(out.loop_offset.size() - 1));
+    out.position.emplace_back(s.position[k].x(), s.position[k].y(), 0.05);
+    out.velocity.emplace_back(s.velocity[k].x(), s.velocity[k].y(), 0.0);
+    out.angular_velocity.emplace_back(0.0, 0.0, s.angular_velocity[k]);
+    out.orientation.push_back({1.0, 0.0, 0.0, 0.0});
+  }
+}
+
+TEST_F(H5io, RunWithInconsistentSolidsIsRefusedBeforeWriting) {
+  ShearRunResult run = synthetic_run(true);
+  for (ParticleSnapshot& s : run.snapshots) add_solids(s);
+  write_run(path("ok.h5"), run, synthetic_meta());  // consistent: written
+  const std::string xdmf = read_text(path("ok.xdmf"));
+  EXPECT_NE(xdmf.find("solid/xdmf_topology"), std::string::npos);
+  EXPECT_NE(xdmf.find("GeometryType=\"XYZ\""), std::string::npos);
+  fs::remove(path("ok.h5"));
+  fs::remove(path("ok.xdmf"));
+
+  ShearRunResult bad = run;
+  bad.snapshots[1].solid.orientation.pop_back();
+  expect_error([&] { write_run(path("run.h5"), bad, synthetic_meta()); }, ErrorCode::invalid_input,
+               {"snapshot 000001 solid", "orientation"});
+  bad = run;
+  bad.snapshots[0].solid.loop[0] = static_cast<std::uint32_t>(bad.snapshots[0].solid.vertices.size() - 1);
+  expect_error([&] { write_run(path("run.h5"), bad, synthetic_meta()); }, ErrorCode::invalid_input,
+               {"snapshot 000000 solid", "another particle"});
+  bad = run;
+  bad.snapshots[0].solid.face_offset.back() -= 1;
+  expect_error([&] { write_run(path("run.h5"), bad, synthetic_meta()); }, ErrorCode::invalid_input,
+               {"snapshot 000000 solid face_offset"});
   EXPECT_EQ(listing(), "");
 }
 

@@ -71,6 +71,27 @@ TEST(PolyhedronShearBox, TheSamePackingConsolidatesAsInPrismMode) {
     EXPECT_GT(v.x(), -0.05);
     EXPECT_LT(v.y(), 1.0);
   }
+  // And the bodies in 3D: per particle its pose, corners and face loops (a closed polyhedron
+  // whose centroid is the stored position); the prism run has none.
+  EXPECT_TRUE(flat.snapshots.back().solid.empty());
+  const std::size_t n = s.id.size();
+  ASSERT_EQ(s.solid.position.size(), n);
+  ASSERT_EQ(s.solid.face_offset.size(), n + 1);
+  for (std::size_t k = 0; k < n; ++k) {
+    EXPECT_EQ(s.solid.position[k].head<2>(), s.position[k]);
+    std::vector<PolyFace> faces;
+    for (std::uint32_t f = s.solid.face_offset[k]; f < s.solid.face_offset[k + 1]; ++f) {
+      PolyFace face;
+      for (std::uint32_t j = s.solid.loop_offset[f]; j < s.solid.loop_offset[f + 1]; ++j)
+        face.vertices.push_back(s.solid.vertices[s.solid.loop[j]]);
+      faces.push_back(std::move(face));
+    }
+    const ConvexPolyhedron body(std::move(faces));
+    EXPECT_NO_THROW(validate(body, "snapshot body"));
+    EXPECT_LT((mass_properties(body).centroid - s.solid.position[k]).norm(), 1e-12);
+    const auto& q = s.solid.orientation[k];
+    EXPECT_NEAR(std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1.0, 1e-12);
+  }
 }
 
 TEST(PolyhedronShearBox, BreakageIsDecidedByTheInPlaneContactsAsInPrismMode) {

@@ -17,9 +17,10 @@
 //   /breakage/   one dataset per BreakageEvent member (columns), each with a `unit` attribute
 //   /summary     attributes: the window statistics, counts, work counters
 //   /snapshots/NNNNNN/  optional particle states (vertices, offsets, position, velocity,
-//                generation, id, mean_stress) with attributes shear_displacement and time
+//                generation, id, mean_stress) with attributes shear_displacement and time; in
+//                polyhedron mode also solid/ (3D poses, quaternions, corners and face loops)
 // and, when there are snapshots, FILE.xdmf beside FILE.h5 (a temporal collection of polygon
-// grids referring to the datasets in the .h5).
+// grids, or polyhedron grids in polyhedron mode, referring to the datasets in the .h5).
 //
 // Checkpoint file:
 //   user block   512 bytes: "rubble-checkpoint sha256 <64 hex digits>\n", zero-padded; the digest

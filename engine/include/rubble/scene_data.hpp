@@ -3,6 +3,7 @@
 // δ-sampled series, the breakage events, particle snapshots and the run's summary, and the progress
 // reports of long phases. Plain values: rubble/h5io.hpp writes and reads them, rubble/shear_box.hpp
 // computes them.
+#include <array>
 #include <cstdint>
 #include <functional>
 #include <string>
@@ -11,6 +12,7 @@
 #include "rubble/analysis.hpp"
 #include "rubble/breakage.hpp"
 #include "rubble/counters.hpp"
+#include "rubble/polyhedron.hpp"  // Vec3
 #include "rubble/prism.hpp"
 #include "rubble/scene_params.hpp"
 #include "rubble/state_archive.hpp"
@@ -95,6 +97,22 @@ struct ParticleSnapshot {
   std::vector<Vec2> vertices;       // world frame, m
   std::vector<Vec2> boundary_vertices;        // walls, flanges, lid outlines, m
   std::vector<std::uint32_t> boundary_offset;
+  // Polyhedron mode: the bodies in 3D (empty in prism mode; the fields above then hold their
+  // state and outlines on the box plane).
+  struct Solid {
+    std::vector<Vec3> position;          // centroid, m
+    std::vector<Vec3> velocity;          // m/s
+    std::vector<Vec3> angular_velocity;  // world frame, rad/s
+    // Unit quaternion (w, x, y, z) turning the body's principal frame into the world frame.
+    std::vector<std::array<double, 4>> orientation;
+    std::vector<std::uint32_t> vertex_offset;  // particle k's corners are [offset[k], offset[k+1])
+    std::vector<Vec3> vertices;                // corners, world frame, m
+    std::vector<std::uint32_t> face_offset;    // particle k's faces are [face_offset[k], face_offset[k+1])
+    std::vector<std::uint32_t> loop_offset;    // face f's corners are loop[loop_offset[f] .. loop_offset[f+1])
+    std::vector<std::uint32_t> loop;           // rows of `vertices`, counter-clockwise seen from outside
+
+    bool empty() const noexcept { return position.empty(); }
+  } solid;
 };
 
 struct ShearRunSummary {
