@@ -16,6 +16,8 @@
 namespace rubble {
 namespace {
 
+using CgalPoint2 = CGAL::Exact_predicates_inexact_constructions_kernel::Point_2;
+
 // A length scale of a point set: the largest coordinate extent (1 when degenerate).
 double scale_of(const std::vector<Vec3>& points) {
   if (points.empty()) return 1.0;
@@ -279,14 +281,18 @@ std::vector<Plane3> face_planes(const ConvexPolyhedron& p) {
   return out;
 }
 
-ConvexPolyhedron clip(const ConvexPolyhedron& p, const Plane3& plane, int label) {
-  const std::vector<Vec3> points = p.corner_points();
-  const double tol = 1e-12 * scale_of(points);
+namespace {
+// The part of p on the inside of `plane`, where `side(x)` classifies a corner: +1 outside, -1
+// inside, 0 on the plane (kept, and a vertex of the cap). Crossing points are constructed only
+// on edges whose ends are strictly on opposite sides; `tol` (m) only merges what the
+// construction made coincide and drops faces left as slivers.
+template <class Side>
+ConvexPolyhedron clip_by(const ConvexPolyhedron& p, const Plane3& plane, int label, double tol, Side side) {
   bool any_out = false, any_in = false;
-  for (const Vec3& x : points) {
-    const double d = plane.distance(x);
-    any_out = any_out || d > tol;
-    any_in = any_in || d < -tol;
+  for (const Vec3& x : p.corner_points()) {
+    const int k = side(x);
+    any_out = any_out || k > 0;
+    any_in = any_in || k < 0;
   }
   if (!any_out) return p;                      // wholly inside
   if (!any_in) return ConvexPolyhedron();      // wholly outside (or only touching)
@@ -299,20 +305,21 @@ ConvexPolyhedron clip(const ConvexPolyhedron& p, const Plane3& plane, int label)
     for (std::size_t i = 0; i < v.size(); ++i) {
       const Vec3& a = v[i];
       const Vec3& b = v[(i + 1) % v.size()];
-      const double da = plane.distance(a), db = plane.distance(b);
-      const bool a_in = da <= tol, b_in = db <= tol;
-      if (a_in) {
+      const int sa = side(a), sb = side(b);
+      if (sa <= 0) {
         kept.vertices.push_back(a);
-        if (std::abs(da) <= tol) cut.push_back(a);
+        if (sa == 0) cut.push_back(a);
       }
-      if (a_in != b_in && std::abs(da) > tol && std::abs(db) > tol) {
-        const Vec3 x = a + (da / (da - db)) * (b - a);
+      if (sa * sb < 0) {
+        const double da = plane.distance(a), db = plane.distance(b);
+        const double t = da != db ? std::clamp(da / (da - db), 0.0, 1.0) : 0.5;
+        const Vec3 x = a + t * (b - a);
         kept.vertices.push_back(x);
         cut.push_back(x);
       }
     }
-    // Drop repeated vertices (a vertex on the plane next to a crossing) and faces that are
-    // left as a line.
+    // Drop repeated vertices (a crossing constructed onto a corner) and faces that are left as
+    // a line.
     std::vector<Vec3> clean;
     for (const Vec3& x : kept.vertices)
       if (clean.empty() || (x - clean.back()).norm() > tol) clean.push_back(x);
@@ -326,6 +333,17 @@ ConvexPolyhedron clip(const ConvexPolyhedron& p, const Plane3& plane, int label)
   if (cap.vertices.size() >= 3 && area_vector(cap).norm() > tol * tol) out.push_back(std::move(cap));
   if (out.size() < 4) return ConvexPolyhedron();
   return ConvexPolyhedron(std::move(out));
+}
+}  // namespace
+
+// Overlap regions: a corner within 1e-12 of the body's size of a face plane of the other body
+// counts as on it (the overlap's volume changes by less than that either way).
+ConvexPolyhedron clip(const ConvexPolyhedron& p, const Plane3& plane, int label) {
+  const double tol = 1e-12 * scale_of(p.corner_points());
+  return clip_by(p, plane, label, tol, [&](const Vec3& x) {
+    const double d = plane.distance(x);
+    return d > tol ? 1 : (d < -tol ? -1 : 0);
+  });
 }
 
 Overlap3 overlap(const ConvexPolyhedron& a, const ConvexPolyhedron& b) {
@@ -420,11 +438,23 @@ std::optional<std::pair<ConvexPolyhedron, ConvexPolyhedron>> split_perpendicular
                                                                                  const Vec2& c, int cut_label) {
   // The plane contains the trace's direction D and e_b; left of a -> c (seen from +e_b) is the
   // side of e_b × D.
+  // Which fragment a corner belongs to is decided by the exact sign of the orientation of its
+  // projection against a -> c (CGAL's filtered exact predicate): a corner a hair's breadth left
+  // of the plane is in the left part only, one exactly on it in both. The planes serve only to
+  // construct the crossing points.
   const Vec3 d = base.direction(c - a).normalized();
   const Vec3 left = base.normal.cross(d);
   const Vec3 point = base.direction(a);  // any point of the plane: a in the base plane's span
-  const ConvexPolyhedron l = clip(p, Plane3{-left, -left.dot(point)}, cut_label);
-  const ConvexPolyhedron r = clip(p, Plane3{left, left.dot(point)}, cut_label);
+  const double tol = 1e-12 * scale_of(p.corner_points());
+  const CgalPoint2 pa(a.x(), a.y()), pc(c.x(), c.y());
+  auto orientation = [&](const Vec3& x) {
+    const Vec2 q = base.coordinates(x);
+    return static_cast<int>(CGAL::orientation(pa, pc, CgalPoint2(q.x(), q.y())));  // +1 left
+  };
+  const ConvexPolyhedron l =
+      clip_by(p, Plane3{-left, -left.dot(point)}, cut_label, tol, [&](const Vec3& x) { return -orientation(x); });
+  const ConvexPolyhedron r =
+      clip_by(p, Plane3{left, left.dot(point)}, cut_label, tol, [&](const Vec3& x) { return orientation(x); });
   if (l.empty() || r.empty()) return std::nullopt;
   return std::make_pair(l, r);
 }

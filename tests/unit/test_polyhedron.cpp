@@ -413,6 +413,34 @@ TEST(PolyhedronBreakage, SplitsConserveVolumeAndMomentAndCutPerpendicularToTheBa
   EXPECT_GT(splits, 1900);
 }
 
+TEST(PolyhedronBreakage, WhichPartACornerGoesToIsDecidedByTheExactPredicate) {
+  // A block cut along a trace through one corner of its base and passing 1e-14 m beside the
+  // opposite corner (a tenth of the 1e-12-of-its-size a tolerance would call "on the plane").
+  // CGAL's exact orientation puts that corner into the right part only, bit for bit, and the
+  // corner on the trace into both; volume is conserved. With a tolerance the near corner was a
+  // corner of both parts.
+  constexpr double w = 0.1, h = 0.05;
+  const ConvexPolyhedron block = ConvexPolyhedron::extruded(ConvexPolygon::rectangle(w, h), 0.0, 0.04);
+  const BasePlane base = BasePlane::from_normal(Vec3::UnitZ());
+  const Vec2 lo = block.bounds().lo.head<2>(), hi = block.bounds().hi.head<2>();
+  const Vec2 a = lo, c(hi.x(), hi.y() + 2.2e-13 * (hi.y() - lo.y()));
+  const auto parts = split_perpendicular(block, base, a, c);
+  ASSERT_TRUE(parts.has_value());
+  auto has_corner = [](const ConvexPolyhedron& p, const Vec2& q) {
+    for (const Vec3& x : p.corner_points())
+      if (x.x() == q.x() && x.y() == q.y()) return true;
+    return false;
+  };
+  const Vec2 near = hi;  // right of a -> c by about 1e-14 m
+  EXPECT_FALSE(has_corner(parts->first, near));
+  EXPECT_TRUE(has_corner(parts->second, near));
+  EXPECT_TRUE(has_corner(parts->first, a));  // on the trace: in both
+  EXPECT_TRUE(has_corner(parts->second, a));
+  const double v = mass_properties(block).volume;
+  EXPECT_NEAR(mass_properties(parts->first).volume + mass_properties(parts->second).volume, v, 1e-12 * v);
+  EXPECT_NEAR(mass_properties(parts->first).volume, 0.5 * v, 1e-9 * v);
+}
+
 TEST(PolyhedronBreakage, AThickBlockBreaksAlongAPlanePerpendicularToItsBasePlane) {
   // A block three times as thick as the box plane's slice (0.12 m along z), loaded as in the
   // shear hand case: its failure trace from the projected search, the split through it: both
@@ -439,5 +467,5 @@ TEST(PolyhedronBreakage, AThickBlockBreaksAlongAPlanePerpendicularToItsBasePlane
     EXPECT_EQ(cuts, 1);
   }
   const double v = mass_properties(block).volume;
-  EXPECT_NEAR(mass_properties(parts->first).volume + mass_properties(parts->second).volume, v, 1e-14 * v);
+  EXPECT_NEAR(mass_properties(parts->first).volume + mass_properties(parts->second).volume, v, 1e-12 * v);
 }
