@@ -151,6 +151,9 @@ void print_packing(const Packing& k, double wall) {
   fmt::print("packing: {} blocks ({} x {} x {} mm, {}), L x H = {} x {} m, seed {}\n", k.particles.size(),
              k.params.block.width * 1e3, k.params.block.height * 1e3, k.params.block.thickness * 1e3,
              k.params.size_class, k.params.box_length, k.params.box_height, k.params.seed);
+  if (k.params.layers > 1)
+    fmt::print("  in 3D                the box {} blocks thick (B = {} m), blocks at random orientations\n",
+               k.params.layers, k.params.box_thickness());
   if (k.params.fills_to_height()) {
     fmt::print("  porosity             {:.4f} (box filled to its height: {} blocks deposited, {} struck off); "
                "after deposition {:.4f}\n",

@@ -78,22 +78,4 @@ int place_brick_bed(PrismWorld& world, Rng& rng, int columns, int rows, const Bl
   return n;
 }
 
-SettleResult settle(PrismWorld& world, const SettleOptions& o) {
-  SettleResult r;
-  const double n = std::max<double>(1.0, static_cast<double>(world.particle_count()));
-  while (r.steps < o.max_steps) {
-    const std::uint64_t chunk = std::min(o.check_every, o.max_steps - r.steps);
-    world.run(chunk);
-    r.steps += chunk;
-    if (o.after_chunk) o.after_chunk();
-    if (r.steps < o.min_steps) continue;  // no energy to measure before the phase may end
-    r.kinetic_energy = world.kinetic_energy();
-    if (r.kinetic_energy / n < o.ke_per_particle) {
-      r.settled = true;
-      break;
-    }
-  }
-  return r;
-}
-
 }  // namespace rubble

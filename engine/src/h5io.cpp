@@ -506,6 +506,11 @@ std::vector<std::uint32_t> packing_offsets(const std::string& file, const Packin
   for (std::size_t k = 0; k < packing.particles.size(); ++k) {
     const std::size_t count = packing.particles[k].vertices.size();
     if (count < 3) invalid(file, fmt::format("packing particle {} has {} vertices (at least 3)", k, count));
+    // Bodies in 3D for all particles or for none; at least a tetrahedron each.
+    const PackedParticle& p = packing.particles[k];
+    if (p.in_3d() != packing.particles.front().in_3d() || (p.in_3d() && p.solid.corners.size() < 4))
+      invalid(file, fmt::format("packing particle {} has {} corners in 3D, particle 0 has {} (all or none, at least 4)",
+                                k, p.solid.corners.size(), packing.particles.front().solid.corners.size()));
     total += count;
     if (total > std::numeric_limits<std::uint32_t>::max())
       invalid(file, "packing has more vertices than a uint32 vertex_offset can index");
@@ -553,11 +558,25 @@ void put_packing_particles(const Node& root, const Packing& p, const std::vector
   put_dataset(particles, "vertices", flatten(vertices), 2, "m", "outline, world frame, counter-clockwise");
   put_dataset(particles, "velocity", flatten(velocity), 2, "m/s", "centroid velocity");
   put_dataset(particles, "angular_velocity", angular, 0, "rad/s", "counter-clockwise");
-  // Only in a box of several layers (box.layers > 1), so that every other packing file is as before.
-  if (p.params.layers > 1) {
-    std::vector<std::uint32_t> layer;
-    for (const PackedParticle& particle : p.particles) layer.push_back(particle.layer);
-    put_dataset(particles, "layer", layer, 0, "1", "layer across the box's thickness: z in [layer t, (layer + 1) t]");
+  // Only in a packing deposited in 3D (box.layers > 1), so that every other packing file is as
+  // before.
+  if (!p.particles.empty() && p.particles.front().in_3d()) {
+    const Node solid = create_group(particles, "solid");
+    std::vector<std::uint32_t> corner_offset{0};
+    std::vector<Vec3> corners, velocity3, spin3, base;
+    for (const PackedParticle& particle : p.particles) {
+      corners.insert(corners.end(), particle.solid.corners.begin(), particle.solid.corners.end());
+      corner_offset.push_back(static_cast<std::uint32_t>(corners.size()));
+      velocity3.push_back(particle.solid.velocity);
+      spin3.push_back(particle.solid.angular_velocity);
+      base.push_back(particle.solid.base);
+    }
+    put_dataset(solid, "vertex_offset", corner_offset, 0, "1",
+                "particle k's corners are rows vertex_offset[k] to vertex_offset[k+1]-1 of vertices");
+    put_dataset(solid, "vertices", flatten(corners), 3, "m", "corners, world frame (the body is their convex hull)");
+    put_dataset(solid, "velocity", flatten(velocity3), 3, "m/s", "centroid velocity");
+    put_dataset(solid, "angular_velocity", flatten(spin3), 3, "rad/s", "world frame");
+    put_dataset(solid, "base_normal", flatten(base), 3, "1", "unit normal of the base plane, world frame");
   }
 }
 
@@ -590,6 +609,44 @@ void read_packing_meta(const Node& meta, Packing& p) {
   p.particle_steps = read_number_attribute<std::uint64_t>(meta, "particle_steps");
 }
 
+std::vector<Vec3> unflatten3(const std::vector<double>& flat) {
+  std::vector<Vec3> points(flat.size() / 3);
+  for (std::size_t k = 0; k < points.size(); ++k) points[k] = Vec3(flat[3 * k], flat[3 * k + 1], flat[3 * k + 2]);
+  return points;
+}
+
+void read_packing_solids(const Node& particles, Packing& p) {
+  const std::size_t n = p.particles.size();
+  if (!has_child(particles, "solid"))
+    particles.fail(fmt::format("has no group solid, but box.layers is {} (a packing deposited in 3D):", p.params.layers),
+                   particles.path_of("solid"));
+  const Node group = open_group(particles, "solid");
+  const auto offsets = read_dataset<std::uint32_t>(group, "vertex_offset", 0);
+  const auto corners = unflatten3(read_dataset<double>(group, "vertices", 3));
+  check_offsets(group, "vertex_offset", offsets, corners.size());
+  if (offsets.size() != n + 1)
+    group.fail(fmt::format("has {} entries for {} particles:", offsets.size(), n), group.path_of("vertex_offset"));
+  const char* names[] = {"velocity", "angular_velocity", "base_normal"};
+  std::vector<Vec3> columns[3];
+  for (int c = 0; c < 3; ++c) {
+    columns[c] = unflatten3(read_dataset<double>(group, names[c], 3));
+    if (columns[c].size() != n)
+      group.fail(fmt::format("has {} rows, not {}:", columns[c].size(), n), group.path_of(names[c]));
+  }
+  for (std::size_t k = 0; k < n; ++k) {
+    if (offsets[k + 1] < offsets[k] + 4)
+      group.fail(fmt::format("particle {} has {} corners (at least 4):", k, offsets[k + 1] - offsets[k]),
+                 group.path_of("vertex_offset"));
+    PackedParticle::Solid& s = p.particles[k].solid;
+    s.corners.assign(corners.begin() + offsets[k], corners.begin() + offsets[k + 1]);
+    s.velocity = columns[0][k];
+    s.angular_velocity = columns[1][k];
+    s.base = columns[2][k];
+    if (!(std::abs(s.base.norm() - 1.0) < 1e-9))
+      group.fail(fmt::format("row {} is not a unit vector:", k), group.path_of("base_normal"));
+  }
+}
+
 void read_packing_particles(const Node& root, std::uint64_t particle_count, Packing& p) {
   const Node group = open_group(root, "particles");
   const auto offsets = read_dataset<std::uint32_t>(group, "vertex_offset", 0);
@@ -612,16 +669,7 @@ void read_packing_particles(const Node& root, std::uint64_t particle_count, Pack
     particle.velocity = velocity[k];
     particle.angular_velocity = angular[k];
   }
-  if (has_child(group, "layer")) {
-    const auto layer = read_dataset<std::uint32_t>(group, "layer", 0);
-    if (layer.size() != n) group.fail(fmt::format("has {} values, not {}:", layer.size(), n), group.path_of("layer"));
-    for (std::size_t k = 0; k < n; ++k) {
-      if (layer[k] >= static_cast<std::uint32_t>(p.params.layers))
-        group.fail(fmt::format("entry {} is {}, but box.layers is {}:", k, layer[k], p.params.layers),
-                   group.path_of("layer"));
-      p.particles[k].layer = layer[k];
-    }
-  }
+  if (p.params.layers > 1 || has_child(group, "solid")) read_packing_solids(group, p);
 }
 
 // ---- Run: series and summary ---------------------------------------------------------------

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <type_traits>
 
 #include <fmt/format.h>
 
@@ -46,18 +47,31 @@ void add_particles(PrismWorld& world, const std::vector<PackedParticle>& particl
 
 void add_particles(World<PolyhedronMode>& world, const std::vector<PackedParticle>& particles, double thickness) {
   for (const PackedParticle& p : particles) {
-    const double z0 = p.layer * thickness;
-    world.add_particle(extruded_polytope(ConvexPolygon(p.vertices.begin(), p.vertices.end()), z0, z0 + thickness),
-                       thickness, PolyhedronMode::lift(p.velocity), Vec3(0.0, 0.0, p.angular_velocity));
+    if (p.in_3d()) {
+      world.add_particle(to_polytope(ConvexPolyhedron::convex_hull(p.solid.corners), p.solid.base), thickness,
+                         p.solid.velocity, p.solid.angular_velocity);
+    } else {
+      world.add_particle(extruded_polytope(ConvexPolygon(p.vertices.begin(), p.vertices.end()), 0.0, thickness),
+                         thickness, PolyhedronMode::lift(p.velocity), Vec3(0.0, 0.0, p.angular_velocity));
+    }
   }
 }
 
 PackingRegion packing_region(const PackingParams& p) {
-  const double diag = std::hypot(p.block.width, p.block.height);
   PackingRegion r;
-  const double solid_area = p.block_count() * p.block.width * p.block.height;
-  r.fill_height = std::max(p.box_height, solid_area / (0.25 * p.box_length)) + diag;
-  r.wall_top = r.fill_height + 2.0 * diag;
+  if (p.layers == 1) {
+    const double diag = std::hypot(p.block.width, p.block.height);
+    const double solid_area = p.block_count() * p.block.width * p.block.height;
+    r.fill_height = std::max(p.box_height, solid_area / (0.25 * p.box_length)) + diag;
+    r.wall_top = r.fill_height + 2.0 * diag;
+  } else {
+    // In 3D at 15 % solid fraction: randomly turned blocks jam sooner than flat ones
+    // (at a fifth solid fraction, 39 of 42 large blocks found a place in a 0.24 m box two blocks thick).
+    const double diag = std::hypot(p.block.width, p.block.height, p.block.thickness);
+    const double solid = p.layers * p.block_count() * p.block.width * p.block.height * p.block.thickness;
+    r.fill_height = std::max(p.box_height, solid / (0.15 * p.box_length * p.box_thickness())) + diag;
+    r.wall_top = r.fill_height + 2.0 * diag;
+  }
   return r;
 }
 
@@ -191,10 +205,17 @@ PorosityMeasurement measure_porosity(const World<PolyhedronMode>& world, double 
   const BasePlane plane = BasePlane::from_normal(Vec3::UnitZ());
   std::vector<ConvexPolygon> outlines;
   outlines.reserve(world.particle_count());
-  for (const Polytope& s : world.world_shapes()) outlines.push_back(project_outline(to_polyhedron(s), plane));
+  std::vector<double> volumes;
+  volumes.reserve(world.particle_count());
+  for (const Polytope& s : world.world_shapes()) {
+    outlines.push_back(project_outline(to_polyhedron(s), plane));
+    volumes.push_back(PolyhedronMode::measure(s));
+  }
+  // Each outline on the box plane carries its body's volume (a turned block's mean thickness in
+  // its own base plane is not its depth across the box).
   PorosityMeasurement m = porosity_of(
-      outlines, [&](std::size_t i) { return world.thicknesses()[i]; }, [](std::size_t) { return true; }, box_length,
-      bin_width);
+      outlines, [&](std::size_t i) { return volumes[i] / area(outlines[i]); }, [](std::size_t) { return true; },
+      box_length, bin_width);
   m.porosity = porosity_value(m, box_length, thickness);
   return m;
 }
@@ -222,9 +243,28 @@ std::vector<PackedParticle> extract_particles(const PrismWorld& world) {
   return out;
 }
 
+// In 3D: the bodies, and their outlines and in-plane motion on the box plane.
+std::vector<PackedParticle> extract_particles(const World<PolyhedronMode>& world) {
+  const BasePlane plane = BasePlane::from_normal(Vec3::UnitZ());
+  std::vector<PackedParticle> out(world.particle_count());
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    const Polytope& s = world.world_shapes()[i];
+    const ConvexPolygon outline = project_outline(to_polyhedron(s), plane);
+    out[i].vertices.assign(outline.begin(), outline.end());
+    out[i].velocity = world.velocities()[i].head<2>();
+    out[i].angular_velocity = world.angular_velocities()[i].z();
+    out[i].solid.corners = s.vertices;
+    out[i].solid.velocity = world.velocities()[i];
+    out[i].solid.angular_velocity = world.angular_velocities()[i];
+    out[i].solid.base = s.base;
+  }
+  return out;
+}
+
 // Steps `world` in chunks until the kinetic energy per particle falls below `ke` (after at least
 // `min_time`) or `time_limit` passes. Returns the simulated time.
-double settle_phase(PrismWorld& world, const std::string& phase, double min_time, double time_limit,
+template <class W>
+double settle_phase(W& world, const std::string& phase, double min_time, double time_limit,
                     double ke, const ProgressCallback& progress, double porosity = 0.0) {
   const double dt = world.params().time_step;
   const SettleResult r = settle(
@@ -253,7 +293,8 @@ struct Rest {
 // Steps `world` in chunks of 0.01 s until no particle point moves faster than `rest_speed`
 // (after at least `min_time`) or `time_limit` passes. Time-based, so a time step lowered by the
 // adaptive fragment rule on the way changes nothing.
-Rest come_to_rest(PrismWorld& world, const std::string& phase, double min_time, double time_limit,
+template <class W>
+Rest come_to_rest(W& world, const std::string& phase, double min_time, double time_limit,
                   double rest_speed, const ProgressCallback& progress, double porosity) {
   const double t0 = world.time();
   Rest r;
@@ -273,23 +314,60 @@ Rest come_to_rest(PrismWorld& world, const std::string& phase, double min_time, 
   return r;
 }
 
+// A packed particle's solid volume and the height of its centroid: a prism `thickness` thick,
+// or (deposited in 3D) the hull of its corners.
+struct PackedSolid {
+  ConvexPolygon outline;  // on the box plane
+  double volume = 0.0;    // m^3
+  double height = 0.0;    // centroid y, m
+};
+PackedSolid packed_solid(const PackedParticle& p, double thickness) {
+  PackedSolid s;
+  s.outline = ConvexPolygon(p.vertices.begin(), p.vertices.end());
+  if (p.in_3d()) {
+    const MassProperties3 m = mass_properties(ConvexPolyhedron::convex_hull(p.solid.corners));
+    s.volume = m.volume;
+    s.height = m.centroid.y();
+  } else {
+    s.volume = area(s.outline) * thickness;
+    s.height = centroid(s.outline).y();
+  }
+  return s;
+}
+
+// φ of a packing's particles (those for which `counts(i)` holds) in a box `box_thickness` deep:
+// each outline carries the particle's volume (a prism exactly `thickness` thick).
+template <class Counts>
+PorosityMeasurement packed_porosity(const std::vector<PackedSolid>& solids, const std::vector<PackedParticle>& particles,
+                                    double thickness, double box_length, double box_thickness, double bin,
+                                    Counts counts) {
+  std::vector<ConvexPolygon> outlines;
+  outlines.reserve(solids.size());
+  for (const PackedSolid& s : solids) outlines.push_back(s.outline);
+  PorosityMeasurement m = porosity_of(
+      outlines,
+      [&](std::size_t i) { return particles[i].in_3d() ? solids[i].volume / area(solids[i].outline) : thickness; },
+      counts, box_length, bin);
+  m.porosity = porosity_value(m, box_length, box_thickness);
+  return m;
+}
+
 // Fill mode: removes the particles whose centroid lies above the cut level that puts the
 // surface h_s of the rest closest to `height`. Removing from the top takes no support from the
 // particles that stay. Returns the number removed.
 std::size_t strike_off(std::vector<PackedParticle>& particles, double height, double box_length, double thickness,
-                       double bin) {
-  std::vector<ConvexPolygon> shapes;
+                       double box_thickness, double bin) {
+  std::vector<PackedSolid> solids;
   std::vector<double> heights;
   for (const PackedParticle& p : particles) {
-    shapes.emplace_back(p.vertices.begin(), p.vertices.end());
-    heights.push_back(centroid(shapes.back()).y());
+    solids.push_back(packed_solid(p, thickness));
+    heights.push_back(solids.back().height);
   }
   std::vector<double> levels = heights;
   std::sort(levels.begin(), levels.end());
   auto surface_at = [&](double cut) {
-    return porosity_of(
-               shapes, [&](std::size_t) { return thickness; }, [&](std::size_t i) { return heights[i] <= cut; },
-               box_length, bin)
+    return packed_porosity(solids, particles, thickness, box_length, box_thickness, bin,
+                           [&](std::size_t i) { return heights[i] <= cut; })
         .surface_height;
   };
   // h_s grows with the cut level: the first level whose surface reaches `height`, or the one
@@ -315,38 +393,109 @@ std::size_t strike_off(std::vector<PackedParticle>& particles, double height, do
 
 // ---- the packing, step by step (make_packing) --------------------------------------------
 
-// The box of a packing: L, H, t (m) and the porosity bins' width (the larger block side, m).
+// The box of a packing: L, H, the block thickness t, the box's thickness B = layers t (m) and
+// the porosity bins' width (the larger block side, m).
 struct PackingBox {
-  double L, H, t, bin;
+  double L, H, t, B, bin;
 };
 PackingBox box_of(const PackingParams& params) {
-  return {params.box_length, params.box_height, params.block.thickness,
+  return {params.box_length, params.box_height, params.block.thickness, params.box_thickness(),
           std::max(params.block.width, params.block.height)};
 }
 
 // Simulated work of the preparation's worlds, summed.
 struct Work {
   std::uint64_t steps = 0, particle_steps = 0;
-  void add(const PrismWorld& world) {
+  template <class W>
+  void add(const W& world) {
     steps += world.counters().steps;
     particle_steps += world.counters().particle_steps;
   }
 };
 
+template <class W>
+constexpr bool kFlat = std::is_same_v<W, PrismWorld>;
+
+// The packing's worlds: prism mode in the pseudo-2D box, polyhedron mode (World<PolyhedronMode>)
+// in a box several blocks thick. A world of either with the box (no flanges) and `particles`.
+template <class W>
+ShearBoxWalls packing_box(W& world, const PackingParams& params, const std::vector<PackedParticle>& particles) {
+  const PackingRegion region = packing_region(params);
+  ShearBoxWalls walls;
+  if constexpr (kFlat<W>) {
+    walls = add_shear_box(world, params.box_length, params.box_height, region.wall_top, 0.0);
+  } else {
+    walls = add_shear_box(world, params.box_length, params.box_height, region.wall_top, 0.0, params.box_thickness());
+  }
+  add_particles(world, particles, params.block.thickness);
+  return walls;
+}
+
+// A uniformly random rotation (Shoemake's method, from three uniform numbers).
+Eigen::Quaterniond random_rotation(Rng& rng) {
+  const double u1 = rng.uniform(), u2 = rng.uniform(0.0, 2.0 * M_PI), u3 = rng.uniform(0.0, 2.0 * M_PI);
+  const double a = std::sqrt(1.0 - u1), b = std::sqrt(u1);
+  return Eigen::Quaterniond(b * std::cos(u3), a * std::sin(u2), a * std::cos(u2), b * std::sin(u3));
+}
+
+// `count` blocks at random positions inside [0, L] x [0, y1] x [0, B], none overlapping another
+// (rejection sampling): `turned`, at uniformly random orientations (a box several blocks thick);
+// otherwise turned about z only, as prism mode places them. Each block's base plane is its own
+// w x h face (the box plane for a block that is not turned). Returns the number placed.
+int place_random_solids(World<PolyhedronMode>& world, Rng& rng, int count, const BlockSpec& block, double L,
+                        double y1, double B, bool turned, int max_attempts_per_block = 2000) {
+  const Polytope body = extruded_polytope(ConvexPolygon::rectangle(block.width, block.height), -0.5 * block.thickness,
+                                          0.5 * block.thickness);
+  std::vector<Polytope> placed;
+  std::vector<Aabb3> boxes;
+  Polytope shape;
+  int n = 0;
+  for (int k = 0; k < count; ++k) {
+    bool ok = false;
+    for (int attempt = 0; attempt < max_attempts_per_block && !ok; ++attempt) {
+      const Eigen::Quaterniond q = turned ? random_rotation(rng)
+                                          : Eigen::Quaterniond(Eigen::AngleAxisd(rng.uniform(0.0, 2.0 * M_PI), Vec3::UnitZ()));
+      PolyhedronMode::place(body, Vec3::Zero(), q, shape);
+      const Aabb3 e = bounding_box(shape);
+      if (e.hi.x() - e.lo.x() >= L || e.hi.y() - e.lo.y() >= y1 || e.hi.z() - e.lo.z() > B) continue;
+      const Vec3 c(rng.uniform(-e.lo.x(), L - e.hi.x()), rng.uniform(-e.lo.y(), y1 - e.hi.y()),
+                   rng.uniform(-e.lo.z(), B - e.hi.z()));
+      PolyhedronMode::place(body, c, q, shape);
+      const Aabb3 box = bounding_box(shape);
+      bool clear = true;
+      for (std::size_t j = 0; j < placed.size() && clear; ++j)
+        clear = !box.overlaps(boxes[j]) || !(polytope_overlap(shape, placed[j]).volume > 0.0);
+      if (!clear) continue;
+      placed.push_back(shape);
+      boxes.push_back(box);
+      world.add_particle(shape, block.thickness);
+      ok = true;
+      ++n;
+    }
+    if (!ok) break;
+  }
+  return n;
+}
+
 // 1. Random placement and deposition at the deposition friction, under the drag.
+template <class W>
 std::vector<PackedParticle> deposit(const PackingParams& params, int n, const ProgressCallback& progress,
                                     Packing& result, Work& work) {
   const PackingRegion region = packing_region(params);
-  const auto [L, H, t, bin] = box_of(params);
-  std::vector<PackedParticle> particles;
+  const auto [L, H, t, B, bin] = box_of(params);
   EngineParams e = params.engine;
   e.friction_particle = params.deposition_friction;
   e.friction_wall = params.deposition_friction;
   e.global_damping = params.deposition_damping;
-  PrismWorld world(e);
-  add_shear_box(world, L, H, region.wall_top, 0.0);
+  W world(e);
+  packing_box(world, params, {});
   Rng rng(params.seed);
-  const int placed = place_random_blocks(world, rng, n, params.block, 0.0, L, 0.0, region.fill_height);
+  int placed = 0;
+  if constexpr (kFlat<W>) {
+    placed = place_random_blocks(world, rng, n, params.block, 0.0, L, 0.0, region.fill_height);
+  } else {
+    placed = place_random_solids(world, rng, n, params.block, L, region.fill_height, B, params.layers > 1);
+  }
   if (placed < n)
     throw Error(ErrorCode::invalid_input,
                 fmt::format("only {} of {} blocks could be placed without overlap in the {} m long box", placed, n, L));
@@ -355,24 +504,26 @@ std::vector<PackedParticle> deposit(const PackingParams& params, int n, const Pr
   const double fall = std::sqrt(2.0 * region.fill_height / std::max(1e-9, -e.gravity.y()));
   result.deposition_time = settle_phase(world, "deposition", fall, params.deposition_time_limit,
                                         params.settle_kinetic_energy, progress);
-  result.porosity_after_deposition = measure_porosity(world, L, t, bin).porosity;
-  particles = extract_particles(world);
+  result.porosity_after_deposition = measure_porosity(world, L, B, bin).porosity;
+  std::vector<PackedParticle> particles = extract_particles(world);
   work.add(world);
   return particles;
 }
 
 // 2. Vibration at the deposition friction, in bursts of whole cycles, each followed by
 //    settling: for vibration_time (fill mode), or until the target porosity is reached.
+template <class W>
 std::vector<PackedParticle> vibrate(const PackingParams& params, std::vector<PackedParticle> particles,
                                     const ProgressCallback& progress, Packing& result, Work& work) {
-  const PackingRegion region = packing_region(params);
-  const auto [L, H, t, bin] = box_of(params);
+  const auto [L, H, t, B, bin] = box_of(params);
   EngineParams prep = params.engine;
   prep.friction_particle = params.deposition_friction;
   prep.friction_wall = params.deposition_friction;
-  PrismWorld world(prep);
-  const ShearBoxWalls walls = add_shear_box(world, L, H, region.wall_top, 0.0);
-  add_particles(world, particles, t);
+  W world(prep);
+  const ShearBoxWalls walls = packing_box(world, params, particles);
+  const auto along_x = [](double a) {
+    if constexpr (kFlat<W>) return Vec2(a, 0.0); else return Vec3(a, 0.0, 0.0);
+  };
   const std::uint32_t moving[] = {walls.floor, walls.lower_left, walls.lower_right, walls.lower_flange,
                                   walls.upper_left, walls.upper_right, walls.upper_flange};
   const double dt = params.engine.time_step;
@@ -390,7 +541,7 @@ std::vector<PackedParticle> vibrate(const PackingParams& params, std::vector<Pac
   };
   while (more()) {
     for (std::uint32_t b : moving)
-      world.set_boundary_oscillation(b, Vec2(params.vibration_amplitude, 0.0), params.vibration_frequency);
+      world.set_boundary_oscillation(b, along_x(params.vibration_amplitude), params.vibration_frequency);
     const std::uint64_t chunk = std::max<std::uint64_t>(1, steps_for(0.01, dt));
     for (std::uint64_t done = 0; done < burst_steps;) {
       const std::uint64_t k = std::min(chunk, burst_steps - done);
@@ -400,10 +551,10 @@ std::vector<PackedParticle> vibrate(const PackingParams& params, std::vector<Pac
                                           .steps = world.step_count(), .particles = world.particle_count()});
     }
     result.vibration_time += static_cast<double>(burst_steps) * dt;
-    for (std::uint32_t b : moving) world.set_boundary_oscillation(b, Vec2(0.0, 0.0), 0.0);
+    for (std::uint32_t b : moving) world.set_boundary_oscillation(b, along_x(0.0), 0.0);
     result.settle_time += settle_phase(world, "settling", 0.02, params.settle_time_limit,
                                        params.settle_kinetic_energy, progress, porosity);
-    porosity = measure_porosity(world, L, t, bin).porosity;
+    porosity = measure_porosity(world, L, B, bin).porosity;
   }
   result.settle_time += settle_phase(world, "settling", 0.02, params.settle_time_limit,
                                      params.settle_kinetic_energy, progress, porosity);
@@ -419,21 +570,20 @@ std::vector<PackedParticle> vibrate(const PackingParams& params, std::vector<Pac
 //    bed is released again from its stored form until a release moves nothing: no block
 //    more than kReleaseDrift of a block height.
 // Returns the last release's rest record; `particles` become the bed at rest.
+template <class W>
 Rest bring_to_rest(const PackingParams& params, std::vector<PackedParticle>& particles,
                    const ProgressCallback& progress, Packing& result, Work& work) {
-  const PackingRegion region = packing_region(params);
-  const auto [L, H, t, bin] = box_of(params);
+  const auto [L, H, t, B, bin] = box_of(params);
   constexpr int kMaxReleases = 8;
   const double drift_limit = std::max(kReleaseDrift * params.block.height, kReleaseDriftFloor);
   Rest rest;
   double drift = 0.0;
   for (int release = 0; release < kMaxReleases; ++release) {
-    PrismWorld world(params.engine);
-    add_shear_box(world, L, H, region.wall_top, 0.0);
-    add_particles(world, particles, t);
-    const std::vector<Vec2> start = world.positions();
+    W world(params.engine);
+    packing_box(world, params, particles);
+    const auto start = world.positions();
     const Rest r = come_to_rest(world, "settling", 0.05, params.settle_time_limit, params.rest_speed, progress,
-                                measure_porosity(world, L, t, bin).porosity);
+                                measure_porosity(world, L, B, bin).porosity);
     rest.time += r.time;
     rest.speed = r.speed;
     rest.reached = r.reached;
@@ -453,24 +603,25 @@ Rest bring_to_rest(const PackingParams& params, std::vector<PackedParticle>& par
 }  // namespace
 
 namespace {
-// One layer: the packing of prism mode.
-Packing make_layer(const PackingParams& params, const ProgressCallback& progress) {
-  validate(params);
+// The packing in a world of type W: prism mode's, or (box.layers > 1) polyhedron mode's with
+// layers x block_count() blocks.
+template <class W>
+Packing prepare(const PackingParams& params, const ProgressCallback& progress) {
   Packing result;
   result.params = params;
-  const int n = params.block_count();
-  const auto [L, H, t, bin] = box_of(params);
+  const int n = params.block_count() * params.layers;
+  const auto [L, H, t, B, bin] = box_of(params);
   Work work;
 
-  std::vector<PackedParticle> particles = deposit(params, n, progress, result, work);
-  particles = vibrate(params, std::move(particles), progress, result, work);
+  std::vector<PackedParticle> particles = deposit<W>(params, n, progress, result, work);
+  particles = vibrate<W>(params, std::move(particles), progress, result, work);
   // 3. Fill mode: the excess is struck off the top, so that the surface lies at H.
-  if (params.fills_to_height()) result.blocks_removed = strike_off(particles, H, L, t, bin);
-  const Rest rest = bring_to_rest(params, particles, progress, result, work);
+  if (params.fills_to_height()) result.blocks_removed = strike_off(particles, H, L, t, B, bin);
+  const Rest rest = bring_to_rest<W>(params, particles, progress, result, work);
 
-  std::vector<ConvexPolygon> shapes;
-  for (const PackedParticle& p : particles) shapes.emplace_back(p.vertices.begin(), p.vertices.end());
-  const PorosityMeasurement m = measure_porosity(shapes, L, t, bin);
+  std::vector<PackedSolid> solids;
+  for (const PackedParticle& p : particles) solids.push_back(packed_solid(p, t));
+  const PorosityMeasurement m = packed_porosity(solids, particles, t, L, B, bin, [](std::size_t) { return true; });
   result.porosity = m.porosity;
   result.surface_height = m.surface_height;
   result.particles = std::move(particles);
@@ -507,44 +658,18 @@ Packing make_layer(const PackingParams& params, const ProgressCallback& progress
 }
 }  // namespace
 
-// A box of several layers (box.layers > 1, polyhedron mode): one packing of prism mode per layer,
-// side by side across the thickness. Layer 0 is the packing of the same seed in a box one block
-// thick; layer j has the seed s + j · 0x9E3779B97F4A7C15 (mod 2^64), so that the layers are
-// independent draws. The measured values are the layers' means (porosity, surface height) or
-// sums (blocks, simulated times, steps); the rest speed and drift are the largest.
+// A box several blocks thick (box.layers > 1, polyhedron mode) is packed in 3D: layers x
+// block_count() blocks placed at random orientations, deposited, vibrated and brought to rest
+// in World<PolyhedronMode>, exactly as prism mode packs its box.
 Packing make_packing(const PackingParams& params, const ProgressCallback& progress) {
   validate(params);
-  if (params.layers == 1) return make_layer(params, progress);
-  Packing out;
-  out.params = params;
-  out.reached_target = true;
-  const double k = static_cast<double>(params.layers);
-  for (int j = 0; j < params.layers; ++j) {
-    PackingParams one = params;
-    one.layers = 1;
-    one.seed = params.seed + static_cast<std::uint64_t>(j) * 0x9E3779B97F4A7C15ULL;
-    Packing layer = make_layer(one, progress);
-    for (PackedParticle& p : layer.particles) {
-      p.layer = static_cast<std::uint32_t>(j);
-      out.particles.push_back(std::move(p));
-    }
-    out.porosity += layer.porosity / k;
-    out.surface_height += layer.surface_height / k;
-    out.porosity_after_deposition += layer.porosity_after_deposition / k;
-    out.deposition_time += layer.deposition_time;
-    out.vibration_time += layer.vibration_time;
-    out.settle_time += layer.settle_time;
-    out.rest_time += layer.rest_time;
-    out.rest_speed = std::max(out.rest_speed, layer.rest_speed);
-    out.rest_releases += layer.rest_releases;
-    out.rest_drift = std::max(out.rest_drift, layer.rest_drift);
-    out.blocks_placed += layer.blocks_placed;
-    out.blocks_removed += layer.blocks_removed;
-    out.steps += layer.steps;
-    out.particle_steps += layer.particle_steps;
-    out.reached_target = out.reached_target && layer.reached_target;
-  }
-  return out;
+  if (params.layers == 1) return prepare<PrismWorld>(params, progress);
+  return prepare<World<PolyhedronMode>>(params, progress);
+}
+
+Packing make_packing_in_3d(const PackingParams& params, const ProgressCallback& progress) {
+  validate(params);
+  return prepare<World<PolyhedronMode>>(params, progress);
 }
 
 }  // namespace rubble

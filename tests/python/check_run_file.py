@@ -279,6 +279,8 @@ def check_packing_file(path):
         for name in ("velocity", "angular_velocity"):
             if data[name] is not None:
                 c.expect(len(data[name]) == n, f"/particles/{name} has {len(data[name])} rows for {n} particles")
+        if "solid" in g:
+            meta["solid"] = check_packing_solid(c, g["solid"], n, data)
         if "particle_count" in meta:
             c.expect(meta["particle_count"] == n,
                      f"/meta particle_count = {meta['particle_count']} but vertex_offset has {n} + 1 entries")
@@ -288,6 +290,35 @@ def check_packing_file(path):
             c.expect(meta["reached_target"] in (0, 1), f"/meta reached_target = {meta['reached_target']}")
     c.raise_if_failed()
     return meta
+
+
+def check_packing_solid(c, g, n, flat):
+    """A packing deposited in 3D: /particles/solid, each body's corners spanning its outline's x
+    and y, unit base normals. Returns the number of corners."""
+    import numpy as np
+    d = {name: read_dataset(c, g, name, unit, kind, cols)
+         for name, (unit, kind, cols) in (("vertex_offset", ("1", "u", 0)), ("vertices", ("m", "f", 3)),
+                                          ("velocity", ("m/s", "f", 3)), ("angular_velocity", ("rad/s", "f", 3)),
+                                          ("base_normal", ("1", "f", 3)))}
+    if any(v is None for v in d.values()):
+        return None
+    vo, corners = d["vertex_offset"].astype(np.int64), d["vertices"]
+    if not c.expect(len(vo) == n + 1 and vo[0] == 0 and vo[-1] == len(corners) and np.all(np.diff(vo) >= 4),
+                    f"{g.name}/vertex_offset does not run from 0 to {len(corners)} over {n} bodies of 4+ corners"):
+        return None
+    for name in ("velocity", "angular_velocity", "base_normal"):
+        c.expect(len(d[name]) == n, f"{g.name}/{name} has {len(d[name])} rows for {n} particles")
+    c.expect(np.allclose(np.linalg.norm(d["base_normal"], axis=1), 1.0, atol=1e-9),
+             f"{g.name}/base_normal holds vectors that are not unit")
+    if flat.get("vertices") is not None and flat.get("vertex_offset") is not None:
+        fo = flat["vertex_offset"].astype(np.int64)
+        for k in range(n):
+            mine, outline = corners[vo[k]:vo[k + 1], :2], flat["vertices"][fo[k]:fo[k + 1]]
+            size = np.ptp(mine, axis=0).max()
+            c.expect(np.allclose(outline.min(axis=0), mine.min(axis=0), atol=1e-12 * size, rtol=0) and
+                     np.allclose(outline.max(axis=0), mine.max(axis=0), atol=1e-12 * size, rtol=0),
+                     f"{g.name}: body {k}'s outline on the box plane does not span its corners' x and y")
+    return len(corners)
 
 
 # ---- Run file -----------------------------------------------------------------------------

@@ -187,41 +187,113 @@ TEST(PolyhedronShearBox, BitIdenticalOnOneAndTwoThreads) {
   EXPECT_EQ(one.summary.engine.contact_evaluations, two.summary.engine.contact_evaluations);
 }
 
-TEST(PolyhedronShearBox, ABoxTwoBlocksThickIsTwoLayersOfBlocksFreeIn3D) {
+namespace {
+// The study's large blocks in a small box (L 0.24 m, H 0.16 m) two blocks thick, packed in 3D.
+ShearRunParams thick_run() {
   ShearRunParams r = smoke_run("polyhedron", INFINITY);
   r.packing.layers = 2;
-  r.snapshot_interval = 0.0;
+  r.packing.box_length = 0.24;
+  r.packing.box_height = 0.16;
+  r.snapshot_interval = 0.003;
   r.fidelity.max_shear_displacement = 0.006;
   r.analysis_window = 0.006;
-  // At rest below 1 cm/s, not 0.1 mm/s: this seed's second layer, at rest in prism mode, has a
-  // block on a slope near the friction angle that the out-of-plane transient of the first 0.6 s
-  // in 3D sets sliding at 2-6 mm/s for seconds (measured; the same packing alone in a box one
-  // block thick does the same). What this test checks is the box, not the rest.
-  r.packing.rest_speed = 0.01;
+  // At rest below 2 mm/s, not 0.1 mm/s: blocks leaning on one another across the thickness
+  // creep at about 0.5 mm/s for seconds at the material's friction (measured, seed 1).
+  r.packing.rest_speed = 0.002;
+  return r;
+}
+const Packing& thick_packing() {
+  static const Packing k = make_packing(thick_run().packing);
+  return k;
+}
+Polytope body_of(const PackedParticle& p) {
+  return to_polytope(ConvexPolyhedron::convex_hull(p.solid.corners), p.solid.base);
+}
+}  // namespace
+
+TEST(PolyhedronShearBox, ABoxTwoBlocksThickIsPackedIn3D) {
+  const ShearRunParams r = thick_run();
   // Prism mode is one block thick.
   ShearRunParams flat = r;
   flat.fidelity.mode = "prism";
   checks::expect_error([&] { validate(flat); }, std::nullopt, {"box.layers = 2", "polyhedron"});
-  // The packing: layer 0 is the one-layer packing of the same seed, layer 1 another draw.
-  const Packing two = make_packing(r.packing);
-  PackingParams single_layer = r.packing;
-  single_layer.layers = 1;
-  const Packing one = make_packing(single_layer);
-  std::size_t in_first = 0;
-  for (const auto& p : two.particles) in_first += p.layer == 0;
-  ASSERT_EQ(in_first, one.particles.size());
-  ASSERT_GT(two.particles.size(), in_first + in_first / 2);
-  for (std::size_t i = 0; i < in_first; ++i) {
-    ASSERT_EQ(two.particles[i].layer, 0u);
-    ASSERT_EQ(two.particles[i].vertices, one.particles[i].vertices) << i;
+  // Deposited, vibrated, struck off and at rest in 3D: every block a body inside the box, some
+  // turned out of the box plane and some across the middle of its thickness.
+  const Packing& two = thick_packing();
+  const double L = r.packing.box_length, t = r.packing.block.thickness, B = 2.0 * t;
+  ASSERT_GE(two.particles.size(), 8u);
+  int turned = 0, across = 0;
+  for (const PackedParticle& p : two.particles) {
+    ASSERT_TRUE(p.in_3d());
+    const Aabb3 b = bounding_box(body_of(p));
+    EXPECT_GT(b.lo.x(), -0.01 * t);
+    EXPECT_LT(b.hi.x(), L + 0.01 * t);
+    EXPECT_GT(b.lo.y(), -0.01 * t);
+    EXPECT_GT(b.lo.z(), -0.01 * t);
+    EXPECT_LT(b.hi.z(), B + 0.01 * t);
+    EXPECT_NEAR(p.solid.base.norm(), 1.0, 1e-12);
+    turned += std::abs(p.solid.base.z()) < std::cos(25.0 * M_PI / 180.0);
+    across += b.lo.z() < 0.5 * B - 0.25 * t && b.hi.z() > 0.5 * B + 0.25 * t;
   }
-  // Through the packing file and back, layers included.
-  const std::string path = ::testing::TempDir() + "two_layers.h5";
+  EXPECT_GE(turned, 1);
+  EXPECT_GE(across, 1);
+  EXPECT_GT(two.porosity, 0.1);
+  EXPECT_LT(two.porosity, 0.8);
+  EXPECT_LE(std::abs(two.surface_height - r.packing.box_height), r.packing.block.height);
+  std::printf("two blocks thick: %zu blocks (%llu deposited), porosity %.4f, %d turned > 25 deg, %d across the "
+              "middle\n",
+              two.particles.size(), static_cast<unsigned long long>(two.blocks_placed), two.porosity, turned, across);
+  // The same packing bit for bit on two threads (every loop parallel).
+  PackingParams parallel = r.packing;
+  parallel.engine.threads = 2;
+  parallel.engine.parallel_min_items = 1;
+  const Packing again = make_packing(parallel);
+  ASSERT_EQ(again.particles.size(), two.particles.size());
+  for (std::size_t i = 0; i < two.particles.size(); ++i) {
+    ASSERT_EQ(again.particles[i].solid.corners, two.particles[i].solid.corners) << i;
+    ASSERT_EQ(again.particles[i].solid.angular_velocity, two.particles[i].solid.angular_velocity) << i;
+  }
+  // Through the packing file and back, bodies included.
+  const std::string path = ::testing::TempDir() + "two_blocks_thick.h5";
   write_packing(path, two, to_canonical_json(two.params));
   const Packing back = read_packing(path);
   ASSERT_EQ(back.particles.size(), two.particles.size());
-  for (std::size_t i = 0; i < back.particles.size(); ++i) ASSERT_EQ(back.particles[i].layer, two.particles[i].layer);
-  // The run: the load and the shear area are those of a box 2 t thick.
+  for (std::size_t i = 0; i < back.particles.size(); ++i) {
+    const auto &x = back.particles[i].solid, &y = two.particles[i].solid;
+    ASSERT_EQ(x.corners, y.corners) << i;
+    ASSERT_EQ(x.velocity, y.velocity) << i;
+    ASSERT_EQ(x.angular_velocity, y.angular_velocity) << i;
+    ASSERT_EQ(x.base, y.base) << i;
+    ASSERT_EQ(back.particles[i].vertices, two.particles[i].vertices) << i;
+  }
+}
+
+TEST(PolyhedronShearBox, APackingDepositedIn3DInABoxOneBlockThickIsPrismModes) {
+  // The 3D packing machinery on the study's box, one block thick: blocks placed turned about z
+  // only, deposited, vibrated and brought to rest in World<PolyhedronMode>. Its bed is prism
+  // mode's within the noise of one small packing (measured when written: porosity 0.302 in 3D,
+  // 0.326 in prism mode, 11 blocks each after 21 deposited).
+  ShearRunParams r = thick_run();
+  r.packing.layers = 1;
+  const Packing solid = make_packing_in_3d(r.packing);
+  const Packing flat = make_packing(r.packing);
+  EXPECT_TRUE(solid.particles.front().in_3d());
+  EXPECT_FALSE(flat.particles.front().in_3d());
+  EXPECT_EQ(solid.blocks_placed, flat.blocks_placed);
+  EXPECT_NEAR(solid.porosity, flat.porosity, 0.06);
+  EXPECT_NEAR(solid.porosity_after_deposition, flat.porosity_after_deposition, 0.06);
+  std::printf("one block thick: porosity %.4f in 3D, %.4f in prism mode (after deposition %.4f, %.4f)\n",
+              solid.porosity, flat.porosity, solid.porosity_after_deposition, flat.porosity_after_deposition);
+  for (const PackedParticle& p : solid.particles) {
+    const Aabb3 b = bounding_box(body_of(p));
+    EXPECT_GT(b.lo.z(), -0.01 * r.packing.block.thickness);
+    EXPECT_LT(b.hi.z(), 1.01 * r.packing.block.thickness);
+  }
+}
+
+TEST(PolyhedronShearBox, ABoxTwoBlocksThickShearsWithItsLoadAndAreaOverItsThickness) {
+  const ShearRunParams r = thick_run();
+  const Packing& two = thick_packing();
   const ShearRunResult res = run_shear_test(two, r);
   const double L = r.packing.box_length, B = 2.0 * r.packing.block.thickness;
   for (std::size_t k = 0; k < res.series.shear_displacement.size(); ++k) {
@@ -231,52 +303,22 @@ TEST(PolyhedronShearBox, ABoxTwoBlocksThickIsTwoLayersOfBlocksFreeIn3D) {
   EXPECT_NEAR(res.series.normal_load.back(), r.confining_pressure * (L - res.series.shear_displacement.back()) * B,
               0.01 * r.confining_pressure * L * B);
   EXPECT_EQ(res.summary.initial_particles, two.particles.size());
-  // The specimen is about as dense as the one-layer specimen, and of the same order of strength
-  // per unit thickness: one 6 mm record of each (measured when written: τ̄_R 1.75 kPa for two
-  // layers against 5.2 kPa for one, porosity 0.228 against 0.222; a comparison of the two boxes
-  // needs an ensemble of packings).
-  ShearRunParams r1 = smoke_run("polyhedron", INFINITY);
-  r1.fidelity.max_shear_displacement = 0.006;
-  r1.analysis_window = 0.006;
-  r1.packing = single_layer;
-  const ShearRunResult single = run_shear_test(one, r1);
-  EXPECT_NEAR(res.summary.porosity_consolidated, single.summary.porosity_consolidated, 0.03);
-  EXPECT_GT(res.summary.window.mean_shear_resistance, 0.1 * single.summary.window.mean_shear_resistance);
-  EXPECT_LT(res.summary.window.mean_shear_resistance, 10.0 * single.summary.window.mean_shear_resistance);
-  std::printf("tau_R mean: one layer %.0f Pa, two layers %.0f Pa; porosity %.4f, %.4f\n",
-              single.summary.window.mean_shear_resistance, res.summary.window.mean_shear_resistance,
-              single.summary.porosity_consolidated, res.summary.porosity_consolidated);
-}
+  ASSERT_FALSE(res.snapshots.empty());
+  EXPECT_EQ(res.snapshots.back().solid.position.size(), res.snapshots.back().id.size());
+  EXPECT_GT(res.summary.window.max_shear_strength, 0.0);
+  std::printf("two blocks thick, 6 mm: tau_R mean %.0f Pa, max %.0f Pa, porosity consolidated %.4f\n",
+              res.summary.window.mean_shear_resistance, res.summary.window.max_shear_strength,
+              res.summary.porosity_consolidated);
 
-TEST(PolyhedronShearBox, BlocksOfTwoLayersMoveAcrossTheThicknessHeldByTheWalls) {
-  // The box two blocks thick, its packing released under gravity: the blocks move across the
-  // thickness (the layers are not glued to their planes: z of the centroids changes) and stay
-  // between the front and back walls.
-  ShearRunParams r = smoke_run("polyhedron", INFINITY);
-  r.packing.layers = 2;
-  const Packing two = make_packing(r.packing);
+  // Released in its box: the front and back walls (boundaries 7 and 8) are frictionless, their
+  // contacts push along the normal only, and every block stays between them.
   EngineParams e = r.engine;
   e.time_step = r.fidelity.time_step;
   World<PolyhedronMode> world(e);
-  const double t = r.packing.block.thickness, B = 2.0 * t;
-  add_shear_box(world, r.packing.box_length, r.packing.box_height, 1.0, 0.0, B);
-  for (const auto& p : two.particles) {
-    const double z0 = p.layer * t;
-    world.add_particle(extruded_polytope(ConvexPolygon(p.vertices.begin(), p.vertices.end()), z0, z0 + t), t);
-  }
-  std::vector<double> z0;
-  for (const Vec3& x : world.positions()) z0.push_back(x.z());
-  world.run(8000);
-  double moved = 0.0, lo = 1.0, hi = -1.0;
-  for (std::size_t i = 0; i < world.particle_count(); ++i) {
-    moved = std::max(moved, std::abs(world.positions()[i].z() - z0[i]));
-    const Aabb3 b = bounding_box(world.world_shapes()[i]);
-    lo = std::min(lo, b.lo.z());
-    hi = std::max(hi, b.hi.z());
-  }
-  std::printf("largest z displacement %.3g m; z extent [%.3g, %.6g] m of [0, %.3g]\n", moved, lo, hi, B);
-  // The front and back walls (boundaries 7 and 8) are frictionless: they stand for the box plane
-  // of prism mode. Their contacts push along the normal only.
+  const double t = r.packing.block.thickness;
+  add_shear_box(world, L, r.packing.box_height, 1.0, 0.0, B);
+  for (const PackedParticle& p : two.particles) world.add_particle(body_of(p), t, p.solid.velocity, p.solid.angular_velocity);
+  world.run(4000);
   int wall_contacts = 0;
   for (const auto& p : world.pairs()) {
     if (!p.active || !p.with_boundary() || (p.boundary() != 7 && p.boundary() != 8)) continue;
@@ -285,8 +327,10 @@ TEST(PolyhedronShearBox, BlocksOfTwoLayersMoveAcrossTheThicknessHeldByTheWalls) 
   }
   EXPECT_EQ(world.boundary(7).name, "front wall");
   EXPECT_EQ(world.boundary(8).friction, 0.0);
-  std::printf("%d active contacts with the front and back walls\n", wall_contacts);
-  EXPECT_GT(moved, 1e-9);
-  EXPECT_GT(lo, -1e-4 * B);
-  EXPECT_LT(hi, B * (1 + 1e-4));
+  EXPECT_GT(wall_contacts, 0);
+  for (const Polytope& s : world.world_shapes()) {
+    const Aabb3 b = bounding_box(s);
+    EXPECT_GT(b.lo.z(), -0.01 * t);
+    EXPECT_LT(b.hi.z(), B + 0.01 * t);
+  }
 }

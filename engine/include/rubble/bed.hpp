@@ -2,6 +2,7 @@
 // Scene builders shared by the local runner, the tests and the benchmarks: an open box of
 // fixed walls, and beds of rectangular blocks (random placement without overlap, or a jittered
 // brick lattice that settles in a few thousand steps).
+#include <algorithm>
 #include <cstdint>
 #include <functional>
 
@@ -50,7 +51,25 @@ struct SettleOptions {
   std::uint64_t min_steps = 0;
   std::function<void()> after_chunk;
 };
-SettleResult settle(PrismWorld& world, const SettleOptions& options);
+// For a world of either mode.
+template <class W>
+SettleResult settle(W& world, const SettleOptions& o) {
+  SettleResult r;
+  const double n = std::max<double>(1.0, static_cast<double>(world.particle_count()));
+  while (r.steps < o.max_steps) {
+    const std::uint64_t chunk = std::min(o.check_every, o.max_steps - r.steps);
+    world.run(chunk);
+    r.steps += chunk;
+    if (o.after_chunk) o.after_chunk();
+    if (r.steps < o.min_steps) continue;  // no energy to measure before the phase may end
+    r.kinetic_energy = world.kinetic_energy();
+    if (r.kinetic_energy / n < o.ke_per_particle) {
+      r.settled = true;
+      break;
+    }
+  }
+  return r;
+}
 inline SettleResult settle(PrismWorld& world, std::uint64_t max_steps, double ke_per_particle,
                            std::uint64_t check_every = 500) {
   return settle(world, SettleOptions{.max_steps = max_steps, .ke_per_particle = ke_per_particle,

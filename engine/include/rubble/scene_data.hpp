@@ -23,7 +23,16 @@ struct PackedParticle {
   std::vector<Vec2> vertices;  // world frame, counter-clockwise, m
   Vec2 velocity{0.0, 0.0};     // m/s
   double angular_velocity = 0.0;  // rad/s
-  std::uint32_t layer = 0;        // across the box's thickness: z in [layer t, (layer + 1) t]
+  // A packing deposited in 3D (box.layers > 1, polyhedron mode): the body's corners (world
+  // frame), its velocity, world ω and the normal of its base plane; `vertices`, `velocity` and
+  // `angular_velocity` then hold its outline on the box plane and the in-plane parts.
+  struct Solid {
+    std::vector<Vec3> corners;         // m
+    Vec3 velocity = Vec3::Zero();      // m/s
+    Vec3 angular_velocity = Vec3::Zero();  // rad/s
+    Vec3 base = Vec3::UnitZ();         // unit
+  } solid;
+  bool in_3d() const noexcept { return !solid.corners.empty(); }
 };
 
 struct Packing {

@@ -48,14 +48,19 @@ PorosityMeasurement measure_porosity(const PrismWorld& world, double box_length,
 // The same of a set of prisms of one thickness.
 PorosityMeasurement measure_porosity(const std::vector<ConvexPolygon>& shapes, double box_length,
                                      double thickness, double bin_width);
-// Polyhedron mode, pseudo-2D box: of the particles' outlines on the box plane (z), each as
-// thick as its mean thickness.
+// Polyhedron mode: of the particles' outlines on the box plane (z), each carrying its body's
+// volume; `thickness` is the box's (B = layers t).
 PorosityMeasurement measure_porosity(const World<PolyhedronMode>& world, double box_length, double thickness,
                                      double bin_width);
 
 // Deterministic in (params, seed): same inputs give the same packing bit for bit, for any
 // thread count.
 Packing make_packing(const PackingParams& params, const ProgressCallback& progress = {});
+// The packing of polyhedron mode, deposited, vibrated and brought to rest in 3D: what
+// make_packing does for box.layers > 1 (blocks placed at random orientations). For one layer
+// (blocks placed turned about z only, as in prism mode), the check of the 3D packing against
+// prism mode's.
+Packing make_packing_in_3d(const PackingParams& params, const ProgressCallback& progress = {});
 
 // Runs one shear test from a packing made with params.packing (checked: a packing made with
 // other parameters is refused with a message naming the first differing field).
