@@ -26,6 +26,8 @@ packages=(
   # has no XDMF reader, and the two packages conflict.
   python3 python3-h5py python3-matplotlib python3-grpcio python3-protobuf python3-paraview
   python3-numpy
+  # the Python package (client/python/rubble): DataFrames
+  python3-pandas
   # tests/slurm: a single-node Slurm cluster whose daemons the test starts itself, with all
   # configuration and state in a temporary directory (nothing under /etc is written);
   # systemd-analyze verifies the units of deploy/systemd/
@@ -44,8 +46,24 @@ if [ "${1:-}" = "--check" ]; then
   echo "setup: missing: ${missing[*]}"; exit 1
 fi
 
+# /usr/bin/python3 imports the Python package of this checkout (`import rubble`): a .pth file in
+# its site directory naming client/python (rewritten by every set-up, so the last checkout set
+# up wins; PYTHONPATH=client/python does the same for one shell).
+python_path() {
+  local site
+  site=$(/usr/bin/python3 -c 'import site; print(site.getsitepackages()[0])' 2>/dev/null) || return 0
+  local here
+  here=$(cd "$(dirname "$0")/.." && pwd)/client/python
+  if { mkdir -p "$site" && echo "$here" > "$site/rubble-client.pth"; } 2>/dev/null; then
+    echo "setup: /usr/bin/python3 imports rubble from $here ($site/rubble-client.pth)"
+  else
+    echo "setup: cannot write $site/rubble-client.pth; use PYTHONPATH=$here"
+  fi
+}
+
 if [ ${#missing[@]} -eq 0 ]; then
   echo "setup: all ${#packages[@]} packages present"
+  python_path
   exit 0
 fi
 
@@ -55,4 +73,5 @@ if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get -o DPkg::Lock::Timeout=600 update -qq
 $SUDO apt-get -o DPkg::Lock::Timeout=600 install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+python_path
 echo "setup: done"

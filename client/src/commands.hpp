@@ -14,6 +14,8 @@ namespace rubble::client {
 
 // Expands and checks the campaign file; --dry-run prints the expansion without a server.
 int submit_command(Session* session, const std::string& file, bool dry_run, bool list);
+// The expanded campaign of FILE as protobuf JSON on stdout (rubble submit --dry-run --spec-json).
+int submit_spec_json(const std::string& file);
 
 // One campaign's counts, throughput and ETA, optionally followed live; all campaigns without an id.
 int status_command(Session& session, const std::string& campaign_id, bool watch);

@@ -50,13 +50,16 @@ int main(int argc, char** argv) {
       ->envname("RUBBLE_TLS_CA");
 
   std::string file, campaign, run, output, format = "table", part = "configurations";
-  bool dry_run = false, list = false, watch = false, force = false;
+  bool dry_run = false, list = false, spec_json = false, watch = false, force = false;
   RunsQuery query;
 
   CLI::App* submit = app.add_subcommand("submit", "expand a campaign file and submit it (idempotent)");
   submit->add_option("FILE.toml", file, "campaign file")->required();
   submit->add_flag("--dry-run", dry_run, "check and expand the file only; print the counts; no server needed");
   submit->add_flag("--list", list, "with --dry-run: print every configuration's name");
+  submit->add_flag("--spec-json", spec_json,
+                   "with --dry-run: print the expanded campaign (CampaignSpec) as protobuf JSON, nothing else "
+                   "(what the Python package submits)");
 
   CLI::App* status = app.add_subcommand("status", "counts by state, throughput and ETA; campaigns without an id");
   status->add_option("CAMPAIGN", campaign, "campaign id");
@@ -114,7 +117,11 @@ int main(int argc, char** argv) {
   }
 
   try {
-    if (*submit && dry_run) return submit_command(nullptr, file, true, list);
+    if (*submit && spec_json && !dry_run) {
+      fmt::print(stderr, "rubble: --spec-json needs --dry-run\n");
+      return exit_invalid_input;
+    }
+    if (*submit && dry_run) return spec_json ? submit_spec_json(file) : submit_command(nullptr, file, true, list);
     Session session(rubble::net::make_endpoint(g.server, g.token_file, g.tls_ca));
     if (*submit) return submit_command(&session, file, false, list);
     if (*status) return status_command(session, campaign, watch);

@@ -2,6 +2,7 @@
 #include <cstdio>
 
 #include <fmt/format.h>
+#include <google/protobuf/util/json_util.h>
 
 #include "rubble/campaign.hpp"
 #include "commands.hpp"
@@ -36,6 +37,20 @@ int submit_command(Session* session, const std::string& file, bool dry_run, bool
   fmt::print("  {} configurations x {} packing seeds = {} shear runs + {} packings; {} new runs stored\n",
              c.configuration_count(), c.packing_seed_count(), c.shear_runs().total(), c.packings().total(),
              r.new_runs());
+  return exit_ok;
+}
+
+int submit_spec_json(const std::string& file) {
+  const ExpandedCampaign campaign = load_campaign(file);
+  std::string json;
+  google::protobuf::util::JsonPrintOptions options;
+  options.preserve_proto_field_names = true;
+  const auto status = google::protobuf::util::MessageToJsonString(campaign.spec, &json, options);
+  if (!status.ok()) {
+    fmt::print(stderr, "rubble: cannot print the campaign as JSON: {}\n", status.ToString());
+    return exit_other;
+  }
+  fmt::print("{}\n", json);
   return exit_ok;
 }
 

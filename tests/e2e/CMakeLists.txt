@@ -22,6 +22,15 @@ if(TARGET rubble-server AND TARGET rubble-worker AND TARGET rubble)
                    --client $<TARGET_FILE:rubble> --stubs ${PROJECT_BINARY_DIR}/proto/python)
   set_tests_properties(test_report PROPERTIES LABELS "service" TIMEOUT 600 RUN_SERIAL TRUE
                        ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
+
+  # The Python package (client/python/rubble) against the CLI's answers on one campaign, bad
+  # input, a lost server.
+  add_test(NAME test_python_client
+           COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_python_client.py
+                   --server $<TARGET_FILE:rubble-server> --worker $<TARGET_FILE:rubble-worker>
+                   --client $<TARGET_FILE:rubble> --stubs ${PROJECT_BINARY_DIR}/proto/python)
+  set_tests_properties(test_python_client PROPERTIES LABELS "service" TIMEOUT 600 RUN_SERIAL TRUE
+                       ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
 endif()
 
 # The worker against a scripted WorkerService (failure paths a real server rarely takes).
