@@ -28,6 +28,8 @@ packages=(
   python3-numpy
   # the Python package (client/python/rubble): DataFrames
   python3-pandas
+  # rubble dashboard: its HTTP server (cpp-httplib); the browser its test drives (headless)
+  libcpp-httplib-dev chromium
   # tests/slurm: a single-node Slurm cluster whose daemons the test starts itself, with all
   # configuration and state in a temporary directory (nothing under /etc is written);
   # systemd-analyze verifies the units of deploy/systemd/
@@ -61,17 +63,38 @@ python_path() {
   fi
 }
 
+# The dashboard's charting library (client/dashboard/package.json, pinned by its
+# package-lock.json) from the npm registry into client/dashboard/node_modules, which
+# `rubble dashboard` serves: nothing is fetched at run time. Needs Node.js's npm (on the machine;
+# Debian's npm package otherwise).
+dashboard_modules() {
+  local dir
+  dir=$(cd "$(dirname "$0")/.." && pwd)/client/dashboard
+  if [ -f "$dir/node_modules/chart.js/dist/chart.umd.js" ] && [ "$dir/node_modules/.package-lock.json" -nt "$dir/package-lock.json" ]; then
+    return 0
+  fi
+  if ! command -v npm >/dev/null 2>&1; then
+    echo "setup: installing npm (for the dashboard's charting library)"
+    $SUDO apt-get -o DPkg::Lock::Timeout=600 install -y -qq --no-install-recommends npm >/dev/null
+  fi
+  echo "setup: npm ci in $dir"
+  (cd "$dir" && npm ci --no-audit --no-fund --loglevel=error >/dev/null)
+}
+
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+
 if [ ${#missing[@]} -eq 0 ]; then
   echo "setup: all ${#packages[@]} packages present"
   python_path
+  dashboard_modules
   exit 0
 fi
 
 echo "setup: installing ${#missing[@]} package(s): ${missing[*]}"
-SUDO=""
-if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get -o DPkg::Lock::Timeout=600 update -qq
 $SUDO apt-get -o DPkg::Lock::Timeout=600 install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 python_path
+dashboard_modules
 echo "setup: done"

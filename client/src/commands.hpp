@@ -16,6 +16,9 @@ namespace rubble::client {
 int submit_command(Session* session, const std::string& file, bool dry_run, bool list);
 // The expanded campaign of FILE as protobuf JSON on stdout (rubble submit --dry-run --spec-json).
 int submit_spec_json(const std::string& file);
+// rubble dashboard --listen HOST:PORT: the live campaign pages (dashboard.cpp).
+int dashboard_command(Session& session, const std::string& listen, const std::string& assets,
+                      const std::string& port_file);
 
 // One campaign's counts, throughput and ETA, optionally followed live; all campaigns without an id.
 int status_command(Session& session, const std::string& campaign_id, bool watch);

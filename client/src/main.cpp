@@ -98,6 +98,12 @@ int main(int argc, char** argv) {
 
   ReportOptions report_options;
   bool no_records = false, csv_only = false;
+  std::string listen = "127.0.0.1:8080", assets = RUBBLE_DASHBOARD_ASSETS_DEFAULT, port_file;
+  CLI::App* dashboard = app.add_subcommand("dashboard", "serve live campaign pages to a browser (the token stays here)");
+  dashboard->add_option("--listen", listen, "HOST:PORT to serve on (port 0: any free port)")->capture_default_str();
+  dashboard->add_option("--assets", assets, "the page's files and node_modules (client/dashboard)")->capture_default_str();
+  dashboard->add_option("--port-file", port_file, "write the port served on to this file");
+
   CLI::App* report_cmd = app.add_subcommand("report", "figures (PNG, SVG) and CSVs of a campaign's results and fits");
   report_cmd->add_option("CAMPAIGN", report_options.campaign_id, "campaign id")->required();
   report_cmd->add_option("-o,--output", report_options.output_dir, "directory to write (created if missing)")
@@ -130,6 +136,7 @@ int main(int argc, char** argv) {
     if (*cancel) return cancel_command(session, run, campaign);
     if (*retry) return retry_command(session, run, campaign);
     if (*analysis) return analysis_command(session, campaign, format, part);
+    if (*dashboard) return dashboard_command(session, listen, assets, port_file);
     if (*report_cmd) {
       report_options.records = !no_records;
       report_options.figures = !csv_only;

@@ -31,6 +31,16 @@ if(TARGET rubble-server AND TARGET rubble-worker AND TARGET rubble)
                    --client $<TARGET_FILE:rubble> --stubs ${PROJECT_BINARY_DIR}/proto/python)
   set_tests_properties(test_python_client PROPERTIES LABELS "service" TIMEOUT 600 RUN_SERIAL TRUE
                        ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
+
+  # `rubble dashboard` in Debian's headless Chromium against a real server and worker: the DOM
+  # against the server's numbers; screenshots in build/screenshots/.
+  add_test(NAME test_dashboard
+           COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_dashboard.py
+                   --server $<TARGET_FILE:rubble-server> --worker $<TARGET_FILE:rubble-worker>
+                   --client $<TARGET_FILE:rubble> --chromium /usr/bin/chromium
+                   --screenshots ${PROJECT_BINARY_DIR}/screenshots)
+  set_tests_properties(test_dashboard PROPERTIES LABELS "service" TIMEOUT 600 RUN_SERIAL TRUE
+                       ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
 endif()
 
 # The worker against a scripted WorkerService (failure paths a real server rarely takes).
