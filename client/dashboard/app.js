@@ -114,10 +114,13 @@ async function drawRun(run) {
     data: xy(s.shear_force), showLine: true, pointRadius: 0 }] },
     options: Object.assign(axes("δ (mm)", "S (N)"), { plugins: { title: { display: true, text: "shear force against δ" } } }) },
     s.shear_force.length);
+  // From δ = 0 with the events before shearing (release, consolidation), so that what the
+  // preparation broke shows as the step at the origin, not as part of the first interval.
+  const breakage = [{ x: 0, y: num(s.breakage_events_before_shearing) }].concat(xy(s.breakage_count));
   chart("chart-breakage", { type: "scatter", data: { datasets: [{ label: `breakage events, run ${short(run)}`,
-    data: xy(s.breakage_count), showLine: true, stepped: true, pointRadius: 0 }] },
+    data: breakage, showLine: true, stepped: true, pointRadius: 0 }] },
     options: Object.assign(axes("δ (mm)", "events (cumulative)"), { plugins: { title: { display: true, text: "breakage over δ" } } }) },
-    s.breakage_count.length);
+    breakage.length);
 }
 
 function fitsTable(analysis) {

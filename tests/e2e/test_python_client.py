@@ -10,6 +10,7 @@ campaign:
   bad_input     bad arguments raise ValueError / FileNotFoundError naming the argument; the
                 server's refusals raise the exception named after the gRPC status with its
                 message; a refused campaign file stores nothing
+  tls           a TLS server through tls_ca; without it, Unavailable
   lost_server   a server that is gone raises rubble.Unavailable naming the address, in bounded time
 
     /usr/bin/python3 tests/e2e/test_python_client.py --server S --worker W --client C --stubs DIR
@@ -259,6 +260,26 @@ def test_bad_input(cluster):
     else:
         raise AssertionError("a negative pressure was submitted")
     assert len(client.campaigns()) == 0
+
+
+def test_tls(cluster):
+    # A server with TLS: the package connects through tls_ca (the server verified against it),
+    # and without it gets a clear Unavailable, as the CLI does.
+    rubble = rubble_module()
+    cluster.make_certificate()
+    cluster.start_server(tls=True)
+    client = connect(cluster, tls_ca=cluster.tls_ca)
+    assert len(client.campaigns()) == 0
+    client.close()
+    start = time.monotonic()
+    try:
+        connect(cluster, timeout=2)
+    except rubble.Unavailable as e:
+        assert cluster.address in str(e), str(e)
+        print(f"without tls_ca: {e}")
+    else:
+        raise AssertionError("a plaintext connection to a TLS server did not raise Unavailable")
+    assert time.monotonic() - start < 10
 
 
 def test_lost_server(cluster):

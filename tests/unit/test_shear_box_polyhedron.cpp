@@ -218,7 +218,8 @@ TEST(PolyhedronShearBox, ABoxTwoBlocksThickIsPackedIn3D) {
   flat.fidelity.mode = "prism";
   checks::expect_error([&] { validate(flat); }, std::nullopt, {"box.layers = 2", "polyhedron"});
   // Deposited, vibrated, struck off and at rest in 3D: every block a body inside the box, some
-  // turned out of the box plane and some across the middle of its thickness.
+  // turned out of the box plane and some across the middle of its thickness (bit for bit on two
+  // threads: the next test).
   const Packing& two = thick_packing();
   const double L = r.packing.box_length, t = r.packing.block.thickness, B = 2.0 * t;
   ASSERT_GE(two.particles.size(), 8u);
@@ -243,16 +244,6 @@ TEST(PolyhedronShearBox, ABoxTwoBlocksThickIsPackedIn3D) {
   std::printf("two blocks thick: %zu blocks (%llu deposited), porosity %.4f, %d turned > 25 deg, %d across the "
               "middle\n",
               two.particles.size(), static_cast<unsigned long long>(two.blocks_placed), two.porosity, turned, across);
-  // The same packing bit for bit on two threads (every loop parallel).
-  PackingParams parallel = r.packing;
-  parallel.engine.threads = 2;
-  parallel.engine.parallel_min_items = 1;
-  const Packing again = make_packing(parallel);
-  ASSERT_EQ(again.particles.size(), two.particles.size());
-  for (std::size_t i = 0; i < two.particles.size(); ++i) {
-    ASSERT_EQ(again.particles[i].solid.corners, two.particles[i].solid.corners) << i;
-    ASSERT_EQ(again.particles[i].solid.angular_velocity, two.particles[i].solid.angular_velocity) << i;
-  }
   // Through the packing file and back, bodies included.
   const std::string path = ::testing::TempDir() + "two_blocks_thick.h5";
   write_packing(path, two, to_canonical_json(two.params));
@@ -277,6 +268,17 @@ TEST(PolyhedronShearBox, APackingDepositedIn3DInABoxOneBlockThickIsPrismModes) {
   r.packing.layers = 1;
   const Packing solid = make_packing_in_3d(r.packing);
   const Packing flat = make_packing(r.packing);
+  // The 3D packing bit for bit on two threads (every loop parallel): the same code as a box
+  // several blocks thick (prepare<World<PolyhedronMode>>), in a quarter of its time.
+  PackingParams parallel = r.packing;
+  parallel.engine.threads = 2;
+  parallel.engine.parallel_min_items = 1;
+  const Packing again = make_packing_in_3d(parallel);
+  ASSERT_EQ(again.particles.size(), solid.particles.size());
+  for (std::size_t i = 0; i < solid.particles.size(); ++i) {
+    ASSERT_EQ(again.particles[i].solid.corners, solid.particles[i].solid.corners) << i;
+    ASSERT_EQ(again.particles[i].solid.angular_velocity, solid.particles[i].solid.angular_velocity) << i;
+  }
   EXPECT_TRUE(solid.particles.front().in_3d());
   EXPECT_FALSE(flat.particles.front().in_3d());
   EXPECT_EQ(solid.blocks_placed, flat.blocks_placed);
