@@ -148,6 +148,27 @@ class Cluster:
 wait_for = harness.wait_for
 
 
+def strength_campaign(name, seed, cohesions, pressures="5.75e3, 11.03e3, 22.06e3", delta_max=0.02):
+    """A small strength study: large blocks at the smoke preset sheared `delta_max` m, every
+    pressure x cohesion (TOML lists, Pa) from one packing of `seed`."""
+    return f"""
+name = "{name}"
+packing_seeds = [{seed}]
+[defaults.particles]
+size = "large"
+[defaults.fidelity]
+preset = "smoke"
+max_shear_displacement = {delta_max}
+[defaults.analysis]
+window = {delta_max}
+[[set]]
+name = "strength"
+[set.vary]
+"loading.pressure" = [{pressures}]
+"breakage.cohesion" = [{cohesions}]
+"""
+
+
 def flags(p, stubs_required=False):
     """The command line of an end-to-end test file."""
     for flag in ("--server", "--worker", "--client"):

@@ -25,22 +25,7 @@ sys.path.insert(0, HERE)
 import cluster as e2e  # noqa: E402
 from cluster import wait_for  # noqa: E402
 
-CAMPAIGN = """
-name = "dashboard"
-packing_seeds = [5]
-[defaults.particles]
-size = "large"
-[defaults.fidelity]
-preset = "smoke"
-max_shear_displacement = 0.02
-[defaults.analysis]
-window = 0.02
-[[set]]
-name = "strength"
-[set.vary]
-"loading.pressure" = [5.75e3, 11.03e3, 22.06e3]
-"breakage.cohesion" = [100e3, inf]
-"""
+CAMPAIGN = e2e.strength_campaign("dashboard", 5, "100e3, inf")
 
 
 class DashboardCluster(e2e.Cluster):

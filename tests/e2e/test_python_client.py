@@ -32,22 +32,7 @@ sys.path.insert(0, os.path.join(HERE, "..", "..", "client", "python"))
 # Three pressures x four strengths of large blocks at the smoke preset, sheared 2 cm: twelve shear
 # runs from one packing, the least for Mohr-Coulomb fits (3 pressures) and strength-effect fits (3
 # finite strengths) with one packing seed.
-CAMPAIGN = """
-name = "python-client"
-packing_seeds = [3]
-[defaults.particles]
-size = "large"
-[defaults.fidelity]
-preset = "smoke"
-max_shear_displacement = 0.02
-[defaults.analysis]
-window = 0.02
-[[set]]
-name = "strength"
-[set.vary]
-"loading.pressure" = [5.75e3, 11.03e3, 22.06e3]
-"breakage.cohesion" = [100e3, 250e3, 1e6, inf]
-"""
+CAMPAIGN = e2e.strength_campaign("python-client", 3, "100e3, 250e3, 1e6, inf")
 
 
 def rubble_module():
@@ -251,7 +236,7 @@ def test_bad_input(cluster):
     # A campaign file the CLI refuses: InvalidArgument with its message; nothing stored.
     path = os.path.join(cluster.tmp, "bad.toml")
     with open(path, "w") as f:
-        f.write(CAMPAIGN.replace('"loading.pressure" = [5.75e3, 11.03e3, 22.06e3]', '"loading.pressure" = [-5.75e3]'))
+        f.write(e2e.strength_campaign("bad", 3, "100e3", pressures="-5.75e3"))
     try:
         client.submit(path)
     except rubble.InvalidArgument as e:
