@@ -26,7 +26,13 @@ rubble_set_warnings(rubble_core)
 set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/presets/presets.toml)
 file(READ ${CMAKE_CURRENT_SOURCE_DIR}/presets/presets.toml RUBBLE_PRESETS_TOML)
 configure_file(src/presets.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp @ONLY)
-add_library(rubble_params src/params.cpp src/scene_params.cpp src/config.cpp ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp)
+# So is the cost calibration measured on the development machine (rubble/cost_model.hpp): the
+# estimate of a build that has not run `rubble-sim calibrate` yet.
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/presets/cost-calibration.json)
+file(READ ${CMAKE_CURRENT_SOURCE_DIR}/presets/cost-calibration.json RUBBLE_COST_CALIBRATION_JSON)
+configure_file(src/cost_calibration.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/cost_calibration.cpp @ONLY)
+add_library(rubble_params src/params.cpp src/scene_params.cpp src/config.cpp src/cost_model.cpp
+  ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp ${CMAKE_CURRENT_BINARY_DIR}/cost_calibration.cpp)
 add_library(rubble::params ALIAS rubble_params)
 target_link_libraries(rubble_params PUBLIC rubble::core Eigen3::Eigen
   PRIVATE tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json fmt::fmt)

@@ -26,6 +26,8 @@
 #include <csignal>
 #include <cstdio>
 #include <ctime>
+#include <filesystem>
+#include <limits>
 #include <memory>
 #include <string>
 
@@ -38,6 +40,7 @@
 #include "rubble/bed.hpp"
 #include "rubble/checkpointer.hpp"
 #include "rubble/config.hpp"
+#include "rubble/cost_model.hpp"
 #include "rubble/error.hpp"
 #include "rubble/exit_status.hpp"
 #include "rubble/h5io.hpp"
@@ -218,7 +221,45 @@ struct ShearOptions {
   std::string file, out, packing_file, preset_name, checkpoint, resume;
   double checkpoint_every = 600.0;
   int threads = 0;
+  bool profile = false;
 };
+
+// Where the wall time went (--profile): per phase and part of the step (StepProfile).
+void print_profile(const RunProfile& p) {
+  struct Column {
+    const char* name;
+    const StepProfile* s;
+    std::uint64_t particle_steps;
+  };
+  const Column cols[] = {{"before shearing", &p.before_shearing, p.particle_steps_before_shearing},
+                         {"shearing", &p.shearing, p.particle_steps_shearing}};
+  fmt::print("  profile              wall time per part, s (share of the phase)\n");
+  fmt::print("    {:<18}", "part");
+  for (const Column& c : cols) fmt::print(" {:>24}", c.name);
+  fmt::print("\n");
+  auto row = [&](const char* name, double StepProfile::*m) {
+    fmt::print("    {:<18}", name);
+    for (const Column& c : cols) {
+      const double t = c.s->total();
+      fmt::print(" {:>14.3f} ({:>5.1f} %)", c.s->*m, t > 0.0 ? 100.0 * (c.s->*m) / t : 0.0);
+    }
+    fmt::print("\n");
+  };
+  row("integration", &StepProfile::integrate);
+  row("neighbours", &StepProfile::neighbours);
+  row("contacts", &StepProfile::contacts);
+  row("force sums", &StepProfile::forces);
+  row("breakage search", &StepProfile::breakage_search);
+  row("splits", &StepProfile::splits);
+  row("scene (sampling)", &StepProfile::scene);
+  fmt::print("    {:<18}", "total");
+  for (const Column& c : cols) fmt::print(" {:>14.3f}          ", c.s->total());
+  fmt::print("\n    {:<18}", "ns/particle-step");
+  for (const Column& c : cols)
+    fmt::print(" {:>14.1f}          ",
+               c.particle_steps > 0 ? 1e9 * c.s->total() / static_cast<double>(c.particle_steps) : 0.0);
+  fmt::print("\n");
+}
 
 int cmd_shear(const ShearOptions& o) {
   const auto t0 = Clock::now();
@@ -320,6 +361,7 @@ int cmd_shear(const ShearOptions& o) {
                keeper->write_seconds(),
                keeper->failed() > 0 ? fmt::format(", {} could not be written", keeper->failed()) : "");
   fmt::print("  written              {}\n", o.out);
+  if (o.profile) print_profile(r.profile);
   // Breakage the time step held back (fidelity.fragment_time_step = "refuse" only): a fragment
   // is then made only when its own critical step is at least Δt / time_step_safety.
   const BreakageCounters& b = r.summary.breakage;
@@ -459,6 +501,74 @@ int run_settle(int blocks, const std::string& size, std::uint64_t seed, int thre
 
 }  // namespace
 
+// The path beside this executable (the build directory), where the client looks for the
+// cost calibration (rubble/cost_model.hpp).
+std::string beside_executable(const std::string& name) {
+  std::error_code ec;
+  const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
+  return ec ? name : (self.parent_path() / name).string();
+}
+
+// rubble-sim calibrate: this machine's rates for the cost model, measured on the study's box
+// (L = 0.6 m, P = 5.75 kPa, paper preset, one thread) for each class: block size x breakage
+// (c = 250 kPa and c = infinity), from a packing of seed 1 and a shear segment of δ = 0 .. SEGMENT.
+int cmd_calibrate(const std::string& out_arg, double segment) {
+  require_range("--segment", segment, "m", 0.002, 0.4);
+  const std::string out = out_arg.empty() ? beside_executable("cost-calibration.json") : out_arg;
+  CostCalibration cal = builtin_calibration();  // keeps the polyhedron factor (stop 23's benchmark)
+  cal.classes.clear();
+  cal.host = host_name();
+  cal.created = utc_timestamp();
+  cal.engine_version = engine_version();
+  const auto t_all = Clock::now();
+  for (const char* size : {"small", "large"}) {
+    ShearRunParams p = parse_run_toml(fmt::format("[particles]\nsize = \"{}\"\n[packing]\nseed = 1\n[fidelity]\n"
+                                                  "preset = \"paper\"\nmax_shear_displacement = {}\n"
+                                                  "[analysis]\nwindow = {}\n",
+                                                  size, segment, segment),
+                                      "calibration");
+    p.engine.threads = 1;
+    p.packing.engine.threads = 1;
+    fmt::print(stderr, "calibrate: packing {} blocks (L = {} m, seed 1) ...\n", size, p.packing.box_length);
+    const auto t0 = Clock::now();
+    const Packing k = make_packing(p.packing);
+    const double pack_s = seconds_since(t0);
+    const double n0 = static_cast<double>(k.particles.size());
+    const double v_block = p.packing.block.width * p.packing.block.height * p.packing.block.thickness;
+    const double box = p.packing.box_length * p.packing.box_height * p.packing.box_thickness();
+    for (const bool breaking : {true, false}) {
+      ShearRunParams q = p;
+      q.breakage.internal_cohesion = breaking ? 250e3 : std::numeric_limits<double>::infinity();
+      fmt::print(stderr, "calibrate: {} blocks, c = {}: shearing to {} m ...\n", size, breaking ? "250 kPa" : "inf",
+                 segment);
+      const ShearRunResult r = run_shear_test(k, q, ShearRunControl{});
+      const RunProfile& prof = r.profile;
+      CostRates rates;
+      rates.porosity = 1.0 - n0 * v_block / box;  // so that the model gives this packing's count at this L
+      const double n_start =
+          static_cast<double>(r.summary.initial_particles + r.summary.breakage_events_before_shearing);
+      rates.growth_per_metre =
+          breaking ? std::max(0.0, static_cast<double>(r.summary.final_particles) - n_start) / (n_start * segment) : 0.0;
+      rates.before_shearing_time = r.summary.shear_start_time;
+      rates.ns_before_shearing =
+          1e9 * prof.before_shearing.total() / static_cast<double>(std::max<std::uint64_t>(1, prof.particle_steps_before_shearing));
+      rates.ns_shearing =
+          1e9 * prof.shearing.total() / static_cast<double>(std::max<std::uint64_t>(1, prof.particle_steps_shearing));
+      rates.packing_steps = static_cast<double>(k.particle_steps) / static_cast<double>(std::max<std::uint64_t>(1, k.blocks_placed));
+      rates.ns_packing = 1e9 * pack_s / static_cast<double>(std::max<std::uint64_t>(1, k.particle_steps));
+      const std::string key = std::string(size) + (breaking ? "/breaking" : "/intact");
+      fmt::print(stderr,
+                 "calibrate: {:<15} {:.0f} blocks, {:.1f} ns per particle-step before shearing, {:.1f} while shearing, "
+                 "{:.3g} fragments per block per m of δ\n",
+                 key, n0, rates.ns_before_shearing, rates.ns_shearing, rates.growth_per_metre);
+      cal.classes[key] = rates;
+    }
+  }
+  write_calibration(out, cal);
+  fmt::print("calibration written to {} ({:.0f} s)\n", out, seconds_since(t_all));
+  return 0;
+}
+
 int main(int argc, char** argv) {
   CLI::App app{"rubble-sim: run one DEM scene locally (see README.md and docs/parameters.md)"};
   app.require_subcommand(1);
@@ -482,12 +592,22 @@ int main(int argc, char** argv) {
   shear->add_option("--checkpoint-every", so.checkpoint_every, "wall time between checkpoints, s (0: only on a signal)")
       ->capture_default_str();
   shear->add_option("--resume", so.resume, "continue the run of this checkpoint")->excludes(packing_option);
+  shear->add_flag("--profile", so.profile,
+                  "print where the wall time went, per phase and part of the step (docs/performance.md)");
 
   CLI::App* summary = app.add_subcommand("summary", "print the summary of a run file");
   summary->add_option("RUN.h5", file, "run file")->required();
   summary->add_flag("--json", json, "print JSON");
 
   CLI::App* presets = app.add_subcommand("presets", "list the fidelity presets");
+
+  std::string calibration_out;
+  double segment = 0.02;
+  CLI::App* calibrate = app.add_subcommand(
+      "calibrate", "measure this machine's rates for the cost estimate (rubble submit --dry-run --estimate)");
+  calibrate->add_option("-o,--output", calibration_out,
+                        "calibration file to write (default: cost-calibration.json beside this executable)");
+  calibrate->add_option("--segment", segment, "δ sheared per class, m")->capture_default_str();
 
   int blocks = 60;
   std::string size = "small";
@@ -511,6 +631,7 @@ int main(int argc, char** argv) {
     if (*shear) return cmd_shear(so);
     if (*summary) return cmd_summary(file, json);
     if (*presets) return cmd_presets();
+    if (*calibrate) return cmd_calibrate(calibration_out, segment);
     if (*settle) return run_settle(blocks, size, seed, settle_threads, sim_time, length);
   } catch (const rubble::Error& e) {
     fmt::print(stderr, "rubble-sim: {}: {}\n", rubble::to_string(e.code()), e.what());

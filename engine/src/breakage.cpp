@@ -84,7 +84,7 @@ EdgeMask edges_near(const ConvexPolygon& omega, const Vec2& x, double band) {
   EdgeMask mask = 0;
   const int n = omega.size();
   for (int k = 0; k < n; ++k) {
-    const Vec2 e = omega[(k + 1) % n] - omega[k];
+    const Vec2 e = omega[k + 1 == n ? 0 : k + 1] - omega[k];
     const double h = cross(e, x - omega[k]);  // distance * |e|
     if (h * h <= band * band * e.squaredNorm()) mask |= EdgeMask{1} << k;
   }
@@ -143,7 +143,7 @@ double ring_area(const Vec2* v, int n) {
 CutMeasure measure_cut(const ConvexPolygon& omega, const Vec2& a, const Vec2& b) {
   const Vec2 d = b - a;
   const int n = omega.size();
-  std::array<Vec2, 2 * kMaxPolygonVertices + 2> left{}, right{};
+  std::array<Vec2, 2 * kMaxPolygonVertices + 2> left, right;  // (Eigen: not zeroed)
   int nl = 0, nr = 0;
   for (int k = 0; k < n; ++k) {
     const Vec2 v = omega[k] - a, u = omega[(k + 1) % n] - a;
@@ -164,12 +164,12 @@ CutMeasure measure_cut(const ConvexPolygon& omega, const Vec2& a, const Vec2& b)
 
 // One edge of Omega as the search walks its mesh points on the fly (the same points, in the same
 // order and bit for bit, as boundary_mesh).
-struct MeshEdge {
-  Vec2 start{0.0, 0.0};  // vertex k: mesh point `base`
-  Vec2 along{0.0, 0.0};  // vertex k+1 - vertex k
-  long parts = 1;        // equal parts; interior points base + 1 .. base + parts - 1
-  double step = 1.0;     // 1 / parts
-  long base = 0;         // mesh index of the start vertex
+struct MeshEdge {  // trivial: the search fills the edges it uses, nothing is zeroed per call
+  Vec2 start;   // vertex k: mesh point `base`
+  Vec2 along;   // vertex k+1 - vertex k
+  long parts;   // equal parts; interior points base + 1 .. base + parts - 1
+  double step;  // 1 / parts
+  long base;    // mesh index of the start vertex
 };
 
 // The loads other than the current origin, relative to it, structure-of-arrays on the stack.
@@ -259,7 +259,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
 
   // The boundary mesh, walked edge by edge (no storage).
   const int ne = omega.size();
-  std::array<MeshEdge, kMaxPolygonVertices> edges{};
+  std::array<MeshEdge, kMaxPolygonVertices> edges;  // (not zeroed: every used edge is set below)
   const double spacing = p.mesh_spacing * w;
   if (!(spacing > 0.0)) {
     throw Error(ErrorCode::invalid_input,
@@ -269,7 +269,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   for (int k = 0; k < ne; ++k) {
     MeshEdge& e = edges[static_cast<std::size_t>(k)];
     e.start = omega[k];
-    e.along = omega[(k + 1) % ne] - omega[k];
+    e.along = omega[k + 1 == ne ? 0 : k + 1] - omega[k];
     e.parts = edge_parts(e.along.norm(), spacing);
     e.step = 1.0 / static_cast<double>(e.parts);
     e.base = mesh_points;
@@ -283,8 +283,10 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
 
   const std::size_t n = loads.size();
   const double band = p.boundary_band_fraction * w;
-  std::array<double, kStackLoads> qx_s{}, qy_s{}, fx_s{}, fy_s{};
-  std::array<const Vec2*, kStackLoads> pt_s{};
+  // Not zeroed (this runs for every loaded particle on every check): entries 0 .. others - 1
+  // are written before they are read.
+  std::array<double, kStackLoads> qx_s, qy_s, fx_s, fy_s;
+  std::array<const Vec2*, kStackLoads> pt_s;
   std::vector<double> qx_h, qy_h, fx_h, fy_h;
   std::vector<const Vec2*> pt_h;
   double *qx = qx_s.data(), *qy = qy_s.data(), *fx = fx_s.data(), *fy = fy_s.data();
@@ -299,13 +301,15 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   }
 
   std::vector<Failing> failing;  // allocates only when something fails
-  const double parent_area = area(omega);
-  const double min_area = p.min_fragment_area_fraction * parent_area;
-  const double min_width =
-      p.min_fragment_width_fraction * (original_width > 0.0 ? original_width : longest_edge(omega));
+  // The sliver filter's thresholds, computed at the first failing line (most searches find none).
   // The filter lets borderline values through to the exact decision on the split.
-  const double sliver_filter = min_area * (1.0 - 1e-6);
-  const double width_filter = min_width * (1.0 - 1e-6);
+  double min_area = 0.0, min_width = 0.0, sliver_filter = -1.0, width_filter = -1.0;
+  auto sliver_thresholds = [&] {
+    min_area = p.min_fragment_area_fraction * area(omega);
+    min_width = p.min_fragment_width_fraction * (original_width > 0.0 ? original_width : w);
+    sliver_filter = min_area * (1.0 - 1e-6);
+    width_filter = min_width * (1.0 - 1e-6);
+  };
   // The candidate of largest G / |d|^2 (for max_failure), and the G / |d|^2 above which F may
   // reach 0 (a hair below c t: the decision itself is made on F).
   double top_g = -std::numeric_limits<double>::infinity(), top_len2 = 1.0;
@@ -315,6 +319,24 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   for (std::size_t i = 0; i < n; ++i) {
     if (!loads[i].origin) continue;
     const Vec2 o = loads[i].point;
+    // The edges that can hold an end point within L_crit of O. A filter only, in front of the
+    // exact tests below: an edge whose nearest point is farther than L_crit (with a margin far
+    // above the round-off of either distance) has no mesh point with |d|^2 <= L_crit^2, so the
+    // search evaluates exactly the candidates it evaluated without the filter.
+    EdgeMask reach = 0;
+    if (std::isfinite(l_crit2)) {
+      for (int k = 0; k < ne; ++k) {
+        const MeshEdge& e = edges[static_cast<std::size_t>(k)];
+        const Vec2 w0 = e.start - o;
+        const double a2 = e.along.squaredNorm(), b1 = e.along.dot(w0), w2 = w0.squaredNorm();
+        const double s = a2 > 0.0 ? std::clamp(-b1 / a2, 0.0, 1.0) : 0.0;
+        const double dist2 = (w0 + s * e.along).squaredNorm();
+        if (!(dist2 > l_crit2 + 1e-12 * (w2 + a2))) reach |= EdgeMask{1} << k;
+      }
+      if (reach == 0) continue;
+    } else {
+      reach = ~EdgeMask{0};
+    }
     const double fox = loads[i].force.x(), foy = loads[i].force.y();
     std::size_t others = 0;
     for (std::size_t k = 0; k < n; ++k) {
@@ -329,8 +351,9 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
     }
     const EdgeMask on_edges = edges_near(omega, o, band);
     for (int k = 0; k < ne; ++k) {
+      if (!((reach >> k) & 1U)) continue;  // no mesh point of edge k within L_crit
       if ((on_edges >> k) & 1U) continue;  // every point of edge k lies along O's edge
-      const bool on_prev = (on_edges >> ((k + ne - 1) % ne)) & 1U;  // its start vertex does too
+      const bool on_prev = (on_edges >> (k == 0 ? ne - 1 : k - 1)) & 1U;  // its start vertex does too
       const MeshEdge& e = edges[static_cast<std::size_t>(k)];
       // Mesh points of this edge within L_crit of O: s in [s_lo, s_hi] along the edge, in units
       // of the spacing (widened: the exact length test below decides).
@@ -402,6 +425,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
             out.max_failure = std::max(out.max_failure, r.failure);
             // Admissibility before F: a line that would cut a sliver (too small, or too thin to
             // stay a body of its own under contact overlaps) is no candidate at all.
+            if (sliver_filter < 0.0) sliver_thresholds();
             const CutMeasure cut = measure_cut(omega, o, kj);
             if (std::min(cut.area[0], cut.area[1]) < sliver_filter ||
                 std::min(cut.width[0], cut.width[1]) < width_filter) {
@@ -423,7 +447,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   }
   out.skipped = static_cast<long>(n) * mesh_points - out.evaluated;
   out.admissible_failing = static_cast<long>(failing.size());
-  if (failing.empty()) return out;
+  if (failing.empty()) return out;  // (else the thresholds above were computed)
 
   // Decreasing F; ties by load, then mesh index (the loop order), so the result is reproducible.
   // The sliver filter has removed the slivers, so the first candidate is almost always the

@@ -101,9 +101,11 @@ double circumradius(const ConvexPolygon& p, const Vec2& origin) noexcept {
 }
 
 double longest_edge(const ConvexPolygon& p) noexcept {
-  double l = 0.0;
-  for (int k = 0; k < p.size(); ++k) l = std::max(l, (p[(k + 1) % p.size()] - p[k]).norm());
-  return l;
+  // One square root: sqrt is monotone, so this equals the largest of the edges' norms bit for bit.
+  const int n = p.size();
+  double l2 = 0.0;
+  for (int k = 0; k < n; ++k) l2 = std::max(l2, (p[k + 1 == n ? 0 : k + 1] - p[k]).squaredNorm());
+  return std::sqrt(l2);
 }
 
 double perimeter(const ConvexPolygon& p) noexcept {

@@ -13,6 +13,7 @@
 #include "rubble/scene_fields.hpp"
 #include "rubble/shear_box.hpp"
 #include "rubble/state_archive.hpp"
+#include "parallel.hpp"
 #include "shear_box_detail.hpp"
 
 namespace rubble {
@@ -410,18 +411,39 @@ class ShearTest {
   }
 
   ShearRunResult run(const ShearRunControl& control) {
+    detail::Lap lap;
+    StepProfile scene, start = world_.profile();
+    const std::uint64_t start_steps = world_.counters().particle_steps;
+    bool shearing = st_.phase == Phase::shearing || st_.phase == Phase::done;
+    StepProfile at_shear_start = start;
+    std::uint64_t steps_at_shear_start = start_steps;
     for (;;) {
       while (st_.phase != Phase::done && !prepare_step()) {
       }
+      if (!shearing && (st_.phase == Phase::shearing || st_.phase == Phase::done)) {
+        shearing = true;
+        at_shear_start = world_.profile();
+        at_shear_start.scene = scene.scene;
+        steps_at_shear_start = world_.counters().particle_steps;
+      }
+      scene.scene += lap();
       if (st_.phase == Phase::done) break;
       world_.step();
+      lap();
       after_step();
       if constexpr (Mode::dim == 2) {
         if (control.checkpoint_due && control.checkpoint && control.checkpoint_due(world_.step_count()))
           control.checkpoint(checkpoint());
       }
+      scene.scene += lap();
     }
     summarise();
+    StepProfile end = world_.profile();
+    end.scene = scene.scene;
+    result_.profile.before_shearing = at_shear_start - start;
+    result_.profile.shearing = end - at_shear_start;
+    result_.profile.particle_steps_before_shearing = steps_at_shear_start - start_steps;
+    result_.profile.particle_steps_shearing = world_.counters().particle_steps - steps_at_shear_start;
     return std::move(result_);
   }
 

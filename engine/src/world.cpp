@@ -304,17 +304,25 @@ void World<Mode>::step() {
   // Δt of this step; a split in this step's breakage pass may lower params_.time_step for the
   // next one (adaptive rule): the second half-kick still closes this step with its own Δt.
   const double dt = params_.time_step;
+  detail::Lap lap;
   kick(0.5 * dt);
   drift(dt);
   time_ += dt;
   place_all();
+  profile_.integrate += lap();
   if (needs_rebuild()) rebuild_neighbours();
+  profile_.neighbours += lap();
   compute_contacts(dt);
+  profile_.contacts += lap();
   accumulate_forces();
   counters_.contact_evaluations += static_cast<std::uint64_t>(active_contacts_);
-  if (breakage_.enabled() && (counters_.steps + 1) % static_cast<std::uint64_t>(breakage_.check_interval) == 0)
-    breakage_pass();
+  profile_.forces += lap();
+  if (breakage_.enabled() && (counters_.steps + 1) % static_cast<std::uint64_t>(breakage_.check_interval) == 0) {
+    breakage_pass();  // times its own parts
+    lap();
+  }
   kick(0.5 * dt);
+  profile_.integrate += lap();
   if (breakage_counters_.smallest_time_step == 0.0 || dt < breakage_counters_.smallest_time_step)
     breakage_counters_.smallest_time_step = dt;
   ++counters_.steps;

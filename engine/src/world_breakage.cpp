@@ -33,6 +33,7 @@ using detail::parallel_for;
 template <class Mode>
 void World<Mode>::breakage_pass() {
   ++breakage_counters_.passes;
+  detail::Lap lap;
   const std::size_t n = position_.size();
   // Incidence lists of active contacts, in pair order.
   incidence_start_.assign(n + 1, 0);
@@ -61,20 +62,26 @@ void World<Mode>::breakage_pass() {
   };
   std::vector<Failure> failures;
   std::mutex failures_mutex;
-  std::atomic<std::uint64_t> checks{0}, candidates{0}, few{0}, gen{0}, refused{0}, refused_dt{0}, slivers{0};
+  // Counted serially from the incidence lists: particles with too few contacts, at the
+  // generation limit, and the rest (checked: by the force bound or the full search).
+  std::uint64_t few = 0, gen = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (incidence_start_[i + 1] - incidence_start_[i] < 2) {
+      ++few;
+    } else if (generation_[i] >= breakage_.generation_limit) {
+      ++gen;
+    }
+  }
+  const std::uint64_t checks = n - few - gen;
+  // Touched only by the particles that reach the full search (and only when non-zero), so that
+  // the common case takes no locked instruction.
+  std::atomic<std::uint64_t> candidates{0}, refused{0}, refused_dt{0}, slivers{0};
   constexpr auto relaxed = std::memory_order_relaxed;
   // The search is the expensive part of breakage: parallel from fewer particles than the rest.
   parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
     const auto i = static_cast<std::uint32_t>(ii);
     const std::uint32_t begin = incidence_start_[i], end = incidence_start_[i + 1];
-    if (end - begin < 2) {
-      few.fetch_add(1, relaxed);
-      return;
-    }
-    if (generation_[i] >= breakage_.generation_limit) {
-      gen.fetch_add(1, relaxed);
-      return;
-    }
+    if (end - begin < 2 || generation_[i] >= breakage_.generation_limit) return;  // (counted above)
     // The force bound first, straight from the pair records: most particles of a bed carry
     // far too little to fail on any line, and are done with here.
     {
@@ -86,10 +93,8 @@ void World<Mode>::breakage_pass() {
         resultant += p.i == i ? Vec(-p.force) : p.force;
       }
       if (longest_failing_line(sum, resultant.norm(), thickness_[i], breakage_) <
-          breakage_.min_line_fraction * longest_edge_[i]) {
-        checks.fetch_add(1, relaxed);
+          breakage_.min_line_fraction * longest_edge_[i])
         return;
-      }
     }
     thread_local std::vector<typename Mode::Load> loads;
     loads.clear();
@@ -115,11 +120,10 @@ void World<Mode>::breakage_pass() {
     FailureSearch r = Mode::find_failure(world_shape_[i], t, loads, breakage_,
                                          refuse_small ? FragmentPredicate(admissible) : FragmentPredicate{},
                                          original_width_[i]);
-    checks.fetch_add(1, relaxed);
-    candidates.fetch_add(static_cast<std::uint64_t>(r.evaluated), relaxed);
-    refused.fetch_add(static_cast<std::uint64_t>(r.rejected), relaxed);
-    refused_dt.fetch_add(dt_refusals, relaxed);
-    slivers.fetch_add(static_cast<std::uint64_t>(r.slivers), relaxed);
+    if (r.evaluated > 0) candidates.fetch_add(static_cast<std::uint64_t>(r.evaluated), relaxed);
+    if (r.rejected > 0) refused.fetch_add(static_cast<std::uint64_t>(r.rejected), relaxed);
+    if (dt_refusals > 0) refused_dt.fetch_add(dt_refusals, relaxed);
+    if (r.slivers > 0) slivers.fetch_add(static_cast<std::uint64_t>(r.slivers), relaxed);
     if (r.best || r.admissible_failing > 0) {
       Failure f{i, std::move(r), -1, -1};
       if (f.search.best) {
@@ -136,13 +140,15 @@ void World<Mode>::breakage_pass() {
   });
   std::sort(failures.begin(), failures.end(),
             [](const Failure& x, const Failure& y) { return x.particle < y.particle; });
-  breakage_counters_.particle_checks += checks.load();
+  breakage_counters_.particle_checks += checks;
   breakage_counters_.candidates += candidates.load();
-  breakage_counters_.skipped_few_contacts += few.load();
-  breakage_counters_.skipped_generation += gen.load();
+  breakage_counters_.skipped_few_contacts += few;
+  breakage_counters_.skipped_generation += gen;
   breakage_counters_.refused_planes += refused.load();
   breakage_counters_.refused_time_step += refused_dt.load();
   breakage_counters_.sliver_planes += slivers.load();
+
+  profile_.breakage_search += lap();
 
   bool any = false;
   for (const Failure& f : failures) {
@@ -179,6 +185,7 @@ void World<Mode>::breakage_pass() {
     any = true;
   }
   if (any) accumulate_forces();
+  profile_.splits += lap();
 }
 
 template <class Mode>

@@ -35,4 +35,33 @@ struct EngineCounters {
   std::uint64_t lid_updates = 0;      // lid integrations (lids x steps): 0 without a lid
 };
 
+// Where the wall time of the steps went, s, per part of the step (World::profile()). Not a
+// result: it differs from run to run and is kept out of run files; rubble-sim and rubble-bench
+// print it (docs/performance.md, "Where the time goes").
+struct StepProfile {
+  double integrate = 0.0;        // kicks, drift, placing the shapes
+  double neighbours = 0.0;       // the rebuild test and the neighbour-list rebuilds
+  double contacts = 0.0;         // narrow phase and contact law over the candidate pairs
+  double forces = 0.0;           // summing the pair forces per body
+  double breakage_search = 0.0;  // incidence lists, force bound, failure-plane search
+  double splits = 0.0;           // cutting the fragments, handing over contacts, re-summing
+  double scene = 0.0;            // the scene's own work between steps (shear box: sampling,
+                                 // snapshots, phase logic); set by the scene, not by World
+  double total() const noexcept {
+    return integrate + neighbours + contacts + forces + breakage_search + splits + scene;
+  }
+  StepProfile operator-(const StepProfile& o) const noexcept {
+    return {integrate - o.integrate, neighbours - o.neighbours, contacts - o.contacts, forces - o.forces,
+            breakage_search - o.breakage_search, splits - o.splits, scene - o.scene};
+  }
+};
+
+// The profile of one shear run in this process, per phase (ShearRunResult::profile).
+struct RunProfile {
+  StepProfile before_shearing;  // release and consolidation
+  StepProfile shearing;
+  std::uint64_t particle_steps_before_shearing = 0;
+  std::uint64_t particle_steps_shearing = 0;
+};
+
 }  // namespace rubble

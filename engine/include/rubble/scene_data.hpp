@@ -166,6 +166,7 @@ struct ShearRunResult {
   std::vector<BreakageEvent<PrismMode>> events;
   std::vector<ParticleSnapshot> snapshots;
   ShearRunSummary summary;
+  RunProfile profile;  // wall time per phase and part, of this process only (not in run files)
 };
 
 // A checkpoint (docs/hdf5-layout.md, "Checkpoint file"; rubble/shear_box.hpp makes and

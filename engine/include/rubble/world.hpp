@@ -188,6 +188,8 @@ class World {
   double time() const noexcept { return time_; }
   std::uint64_t step_count() const noexcept { return counters_.steps; }
   const EngineCounters& counters() const noexcept { return counters_; }
+  // Wall time per part of the step so far (rubble/counters.hpp); not part of the state.
+  const StepProfile& profile() const noexcept { return profile_; }
 
   const std::vector<Vec>& positions() const noexcept { return position_; }
   const std::vector<Orientation>& orientations() const noexcept { return orientation_; }
@@ -265,6 +267,7 @@ class World {
   bool initialized_ = false;
   bool rebuild_requested_ = true;
   EngineCounters counters_;
+  StepProfile profile_;
 
   // Hot per-particle arrays.
   std::vector<Vec> position_;

@@ -1,0 +1,92 @@
+#pragma once
+// The cost of a run before it runs (docs/performance.md, "Knowing the cost"): particle-steps
+// from its parameters, core-seconds from rates measured on a machine (a calibration, made by
+// `rubble-sim calibrate`, stored as JSON beside the build).
+//
+// The model, per run (one thread, the engine's own cost of a step per particle):
+//   particles      N0 = (1 − φ) L H t / (w h t), φ the packed porosity of its block size
+//   before shearing  N0 · T_prep / Δt particle-steps (release and consolidation, T_prep
+//                  simulated seconds), at ns_before ns each
+//   shearing       N̄ · δ_max / (δ̇ Δt) particle-steps, N̄ = N0 (1 + g δ_max / 2) with g the
+//                  fragments per block per metre of δ, at ns_shear ns each; a breakage check
+//                  every k steps costs ns_intact + (ns_breaking − ns_intact) / k
+//   its packing    deposited blocks · steps of the packing procedure, at ns_packing ns each;
+//                  counted once per distinct packing (a campaign shares them)
+// Rates come per class: block size × breakage (c finite or not), measured on the study's box
+// (L = 0.6 m); the cost per particle-step is taken to be independent of L (measured: see
+// docs/performance.md). Polyhedron-mode runs are priced at prism rates × polyhedron_factor.
+#include <cstdint>
+#include <map>
+#include <string>
+
+#include "rubble/scene_params.hpp"
+
+namespace rubble {
+
+struct CostRates {
+  double porosity = 0.21;              // φ of the packings, 1
+  double growth_per_metre = 0.0;       // g: new fragments per block per metre of δ, 1/m
+  double before_shearing_time = 0.3;   // T_prep: release + consolidation, simulated s
+  double ns_before_shearing = 250.0;   // wall ns per particle-step, release + consolidation
+  double ns_shearing = 250.0;          // wall ns per particle-step while shearing
+  double packing_steps = 1.0e5;        // steps of the packing procedure
+  double ns_packing = 250.0;           // wall ns per particle-step of the packing
+};
+
+struct CostCalibration {
+  std::string host;                    // where it was measured
+  std::string created;                 // UTC, ISO 8601
+  std::string engine_version;
+  std::string source;                  // the file it was read from ("" when built in)
+  double polyhedron_factor = 14.7;     // polyhedron / prism cost per particle-step
+  // "small/breaking", "small/intact", "large/breaking", "large/intact".
+  std::map<std::string, CostRates> classes;
+};
+
+struct RunCost {
+  std::string cost_class;              // the class whose rates priced it
+  double particles = 0.0;              // N0
+  double mean_particles = 0.0;         // N̄ while shearing
+  double particle_steps_before = 0.0;  // release and consolidation
+  double particle_steps_shearing = 0.0;
+  double seconds_before = 0.0;         // wall s on one core
+  double seconds_shearing = 0.0;
+  double particle_steps() const noexcept { return particle_steps_before + particle_steps_shearing; }
+  double core_seconds() const noexcept { return seconds_before + seconds_shearing; }
+};
+
+struct PackingCost {
+  std::string cost_class;
+  double blocks = 0.0;                 // deposited
+  double particle_steps = 0.0;
+  double core_seconds = 0.0;
+};
+
+// The class of a run: its block size ("custom" sizes take the class of the nearer block area)
+// and whether it breaks.
+std::string cost_class(const ShearRunParams& p, bool breaking);
+RunCost estimate_run(const ShearRunParams& p, const CostCalibration& c);
+PackingCost estimate_packing(const PackingParams& p, const CostCalibration& c);
+// Δt the run starts with (fidelity.time_step, or the fraction of the intact block's critical
+// step), s.
+double nominal_time_step(const ShearRunParams& p);
+
+// Threads for one run of `blocks` blocks on `cores` cores (rubble-worker --threads auto): one
+// per kParticlesPerThread blocks, at least 1, at most `cores`. Below the crossover a second
+// thread costs more in synchronisation than it saves (measured: docs/performance.md, "Threads").
+inline constexpr double kParticlesPerThread = 700.0;
+int auto_threads(double blocks, int cores) noexcept;
+// The cores this process may run on (its CPU affinity mask: a Slurm allocation, taskset), >= 1.
+int available_cores() noexcept;
+
+// JSON (format "rubble-cost-calibration-1"). Throws rubble::Error(invalid_input) naming the file
+// and the field for a malformed calibration.
+std::string to_json(const CostCalibration& c);
+CostCalibration calibration_from_json(const std::string& text, const std::string& source);
+CostCalibration read_calibration(const std::string& path);
+void write_calibration(const std::string& path, const CostCalibration& c);  // atomically
+// The calibration measured on the development machine (engine/presets/cost-calibration.json,
+// compiled in), for a build that has none of its own yet.
+CostCalibration builtin_calibration();
+
+}  // namespace rubble

@@ -1,0 +1,216 @@
+#include "rubble/cost_model.hpp"
+
+#include <sched.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string_view>
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include "rubble/contact_law.hpp"
+#include "rubble/error.hpp"
+#include "rubble/read_file.hpp"
+
+namespace rubble {
+namespace detail {
+extern const std::string_view cost_calibration_json_text;  // cost_calibration.cpp (generated)
+}
+
+namespace {
+
+constexpr const char* kFormat = "rubble-cost-calibration-1";
+
+// The block areas of the named sizes (docs/model.md, "Parameters of the study").
+constexpr double kSmallArea = 0.030 * 0.020, kLargeArea = 0.060 * 0.040;
+
+const CostRates& rates_of(const CostCalibration& c, const std::string& key) {
+  const auto it = c.classes.find(key);
+  if (it == c.classes.end())
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("the cost calibration{} has no rates for class '{}' (rubble-sim calibrate measures them)",
+                            c.source.empty() ? "" : " " + c.source, key),
+                ErrorSubject{"classes", key, ""});
+  return it->second;
+}
+
+double blocks_in_box(const PackingParams& p, double porosity) {
+  const double v_block = p.block.width * p.block.height * p.block.thickness;
+  const double filled = p.fills_to_height() ? 1.0 - porosity : 1.0 - p.target_porosity;
+  return filled * p.box_length * p.box_height * p.box_thickness() / v_block;
+}
+
+std::string size_of(const PackingParams& p) {
+  if (p.size_class == "small" || p.size_class == "large") return p.size_class;
+  const double a = p.block.width * p.block.height;
+  return std::abs(std::log(a / kSmallArea)) <= std::abs(std::log(a / kLargeArea)) ? "small" : "large";
+}
+
+double number(const nlohmann::json& j, const char* key, const std::string& where, const std::string& source) {
+  if (!j.contains(key) || !j.at(key).is_number())
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("cost calibration {}: '{}{}' is missing or not a number", source, where, key),
+                ErrorSubject{where + key, j.contains(key) ? j.at(key).dump() : "", ""});
+  const double v = j.at(key).get<double>();
+  if (!std::isfinite(v) || v < 0.0)
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("cost calibration {}: '{}{}' = {} must be finite and >= 0", source, where, key, v),
+                ErrorSubject{where + key, fmt::format("{}", v), ""});
+  return v;
+}
+
+}  // namespace
+
+std::string cost_class(const ShearRunParams& p, bool breaking) {
+  return size_of(p.packing) + (breaking ? "/breaking" : "/intact");
+}
+
+double nominal_time_step(const ShearRunParams& p) {
+  const Fidelity& f = p.fidelity;
+  if (!(f.time_step_fraction > 0.0)) return f.time_step;
+  const BlockSpec& b = p.packing.block;
+  const double area = b.width * b.height;
+  const double mass = p.engine.density * area * b.thickness;
+  return f.time_step_fraction * critical_time_step(p.engine.youngs_modulus, p.engine.damping_ratio, area,
+                                                   std::max(b.width, b.height) * b.thickness, mass);
+}
+
+RunCost estimate_run(const ShearRunParams& p, const CostCalibration& c) {
+  const bool breaking = p.breakage.enabled();
+  RunCost r;
+  r.cost_class = cost_class(p, breaking);
+  const CostRates& rates = rates_of(c, r.cost_class);
+  const CostRates& intact = rates_of(c, cost_class(p, false));
+  const double dt = nominal_time_step(p);
+  if (!(dt > 0.0))
+    throw Error(ErrorCode::invalid_input, fmt::format("fidelity.time_step = {} s: no cost without a time step", dt),
+                ErrorSubject{"fidelity.time_step", fmt::format("{}", dt), "s"});
+  const Fidelity& f = p.fidelity;
+  const double mode_factor = f.mode == "polyhedron" ? c.polyhedron_factor : 1.0;
+  r.particles = blocks_in_box(p.packing, rates.porosity);
+  r.particle_steps_before = r.particles * rates.before_shearing_time / dt;
+  r.mean_particles = r.particles * (1.0 + 0.5 * rates.growth_per_metre * f.max_shear_displacement);
+  r.particle_steps_shearing = r.mean_particles * f.max_shear_displacement / (f.shear_rate * dt);
+  // The breakage check's share of a particle-step scales with how often it runs.
+  const int k = std::max(1, f.breakage_check_interval);
+  const double ns_shear =
+      breaking ? intact.ns_shearing + (rates.ns_shearing - intact.ns_shearing) / k : rates.ns_shearing;
+  const double ns_before =
+      breaking ? intact.ns_before_shearing + (rates.ns_before_shearing - intact.ns_before_shearing) / k
+               : rates.ns_before_shearing;
+  r.seconds_before = 1e-9 * mode_factor * ns_before * r.particle_steps_before;
+  r.seconds_shearing = 1e-9 * mode_factor * ns_shear * r.particle_steps_shearing;
+  return r;
+}
+
+PackingCost estimate_packing(const PackingParams& p, const CostCalibration& c) {
+  PackingCost k;
+  k.cost_class = size_of(p) + "/intact";
+  const CostRates& rates = rates_of(c, k.cost_class);
+  k.blocks = static_cast<double>(p.block_count());
+  k.particle_steps = k.blocks * rates.packing_steps;
+  k.core_seconds = 1e-9 * rates.ns_packing * k.particle_steps * (p.layers > 1 ? c.polyhedron_factor : 1.0);
+  return k;
+}
+
+int auto_threads(double blocks, int cores) noexcept {
+  const double n = std::floor(blocks / kParticlesPerThread);
+  return static_cast<int>(std::clamp(n, 1.0, static_cast<double>(std::max(1, cores))));
+}
+
+int available_cores() noexcept {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  if (sched_getaffinity(0, sizeof set, &set) != 0) return 1;
+  return std::max(1, CPU_COUNT(&set));
+}
+
+std::string to_json(const CostCalibration& c) {
+  nlohmann::ordered_json j;
+  j["format"] = kFormat;
+  j["host"] = c.host;
+  j["created"] = c.created;
+  j["engine_version"] = c.engine_version;
+  j["polyhedron_factor"] = c.polyhedron_factor;
+  nlohmann::ordered_json classes = nlohmann::ordered_json::object();
+  for (const auto& [key, r] : c.classes) {
+    classes[key] = {{"porosity", r.porosity},
+                    {"growth_per_metre", r.growth_per_metre},
+                    {"before_shearing_time", r.before_shearing_time},
+                    {"ns_before_shearing", r.ns_before_shearing},
+                    {"ns_shearing", r.ns_shearing},
+                    {"packing_steps", r.packing_steps},
+                    {"ns_packing", r.ns_packing}};
+  }
+  j["classes"] = classes;
+  return j.dump(2) + "\n";
+}
+
+CostCalibration calibration_from_json(const std::string& text, const std::string& source) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const std::exception& e) {
+    throw Error(ErrorCode::invalid_input, fmt::format("cost calibration {} is not JSON: {}", source, e.what()));
+  }
+  if (!j.is_object() || j.value("format", "") != kFormat)
+    throw Error(ErrorCode::invalid_input,
+                fmt::format("cost calibration {}: 'format' must be \"{}\"", source, kFormat),
+                ErrorSubject{"format", j.is_object() ? j.value("format", "") : "", ""});
+  CostCalibration c;
+  c.source = source;
+  c.host = j.value("host", "");
+  c.created = j.value("created", "");
+  c.engine_version = j.value("engine_version", "");
+  c.polyhedron_factor = number(j, "polyhedron_factor", "", source);
+  if (!j.contains("classes") || !j.at("classes").is_object() || j.at("classes").empty())
+    throw Error(ErrorCode::invalid_input, fmt::format("cost calibration {}: 'classes' is missing or empty", source),
+                ErrorSubject{"classes", "", ""});
+  for (const auto& [key, v] : j.at("classes").items()) {
+    const std::string where = "classes." + key + ".";
+    CostRates r;
+    r.porosity = number(v, "porosity", where, source);
+    r.growth_per_metre = number(v, "growth_per_metre", where, source);
+    r.before_shearing_time = number(v, "before_shearing_time", where, source);
+    r.ns_before_shearing = number(v, "ns_before_shearing", where, source);
+    r.ns_shearing = number(v, "ns_shearing", where, source);
+    r.packing_steps = number(v, "packing_steps", where, source);
+    r.ns_packing = number(v, "ns_packing", where, source);
+    if (!(r.porosity < 1.0))
+      throw Error(ErrorCode::invalid_input,
+                  fmt::format("cost calibration {}: '{}porosity' = {} must be below 1", source, where, r.porosity),
+                  ErrorSubject{where + "porosity", fmt::format("{}", r.porosity), "1"});
+    c.classes[key] = r;
+  }
+  return c;
+}
+
+CostCalibration read_calibration(const std::string& path) {
+  return calibration_from_json(read_file(path, "cost calibration", ErrorCode::invalid_input), path);
+}
+
+void write_calibration(const std::string& path, const CostCalibration& c) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::trunc);
+    out << to_json(c);
+    out.flush();
+    if (!out) throw Error(ErrorCode::io, fmt::format("cannot write the cost calibration {}", tmp));
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) throw Error(ErrorCode::io, fmt::format("cannot move {} to {}: {}", tmp, path, ec.message()));
+}
+
+CostCalibration builtin_calibration() {
+  CostCalibration c = calibration_from_json(std::string(detail::cost_calibration_json_text),
+                                            "built in (engine/presets/cost-calibration.json)");
+  c.source = "";
+  return c;
+}
+
+}  // namespace rubble
