@@ -43,7 +43,10 @@ int place_random_blocks(PrismWorld& world, Rng& rng, int count, const BlockSpec&
       for (int y = std::max(0, cy - 1); y <= std::min(ny - 1, cy + 1) && clear; ++y)
         for (int x = std::max(0, cx - 1); x <= std::min(nx - 1, cx + 1) && clear; ++x)
           for (int other : buckets[static_cast<std::size_t>(y * nx + x)])
-            if (polygon_overlap(shape, placed[static_cast<std::size_t>(other)]).area > 0.0) {
+            // The intersection itself, not the contact geometry: polygon_overlap reports no
+            // contact for two blocks crossing like a "+" (the overlap's chord has no net
+            // direction), and such a pair, once placed, never pushes apart.
+            if (area(overlap_polygon(shape, placed[static_cast<std::size_t>(other)])) > 0.0) {
               clear = false;
               break;
             }

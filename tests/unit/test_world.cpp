@@ -11,6 +11,7 @@
 
 #include "rubble/bed.hpp"
 #include "rubble/error.hpp"
+#include "rubble/overlap.hpp"
 #include "rubble/world.hpp"
 #include "expect_error.hpp"
 
@@ -222,4 +223,36 @@ TEST(World, LidUnderLoadLevelsAndTransmitsItsForce) {
   w.run(1000);
   EXPECT_NEAR(w.boundary(lid).position.x() - x0, 0.02 * 1000 * p.time_step, 1e-12);
   EXPECT_THROW(w.set_lid_follow(lid, static_cast<int>(floor)), Error);
+}
+
+// Two blocks crossing like a "+" (found in the 3 m box of the study, seed 1: blocks 1283 and
+// 1845 of the deposition): the contact geometry has no direction for them (the overlap's chord
+// sums to zero), so polygon_overlap reports no contact in one order and a degenerate one in the
+// other; the placement must therefore test the intersection itself. Without that, the pair was
+// placed 400 mm^2 deep, never pushed apart, and blew up the shear test under the lid.
+TEST(Placement, RejectsBlocksCrossingLikeAPlus) {
+  const ConvexPolygon a({{2.1688369128048199, 1.0379317621834947}, {2.1634820820094873, 1.0084135341344849},
+                                          {2.1831609007088275, 1.0048436469375963}, {2.1885157315041601, 1.0343618749866061}});
+  const ConvexPolygon b({{2.1897638212544099, 1.0264675008141699}, {2.1601752980234141, 1.0314191967871487},
+                                          {2.1568741673747618, 1.0116935146331514}, {2.1864626906057576, 1.0067418186601726}});
+  EXPECT_NEAR(area(overlap_polygon(a, b)), 400.037e-6, 1e-9);
+  EXPECT_EQ(polygon_overlap(b, a).area, 0.0);             // the contact geometry's blind spot
+  EXPECT_LT(polygon_overlap(a, b).chord, 1e-12);          // ... and no direction the other way
+
+  // The deposition of that box (L = 3 m, 1 870 small blocks, seed 1, the region of
+  // packing_region): no two placed blocks intersect.
+  EngineParams p;
+  p.time_step = 5e-6;
+  PrismWorld world(p);
+  Rng rng(1);
+  const BlockSpec block;  // 30 x 20 x 40 mm
+  const int n = 1870;
+  const double fill_height = std::max(0.4, n * block.width * block.height / (0.25 * 3.0)) + std::hypot(0.03, 0.02);
+  ASSERT_EQ(place_random_blocks(world, rng, n, block, 0.0, 3.0, 0.0, fill_height), n);
+  int crossing = 0;
+  const auto& s = world.world_shapes();
+  for (std::size_t i = 0; i < s.size(); ++i)
+    for (std::size_t j = i + 1; j < s.size(); ++j)
+      if ((s[i][0] - s[j][0]).norm() < 0.08 && area(overlap_polygon(s[i], s[j])) > 0.0) ++crossing;
+  EXPECT_EQ(crossing, 0);
 }
