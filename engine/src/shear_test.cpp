@@ -538,12 +538,26 @@ class ShearTest {
       const double dt = world_.time_step();
       const double elapsed = world_.time() - st_.t0;
       if (!st_.in_chunk) {
-        if (!(elapsed < limit - 0.5 * dt))
+        if (!(elapsed < limit - 0.5 * dt)) {
+          // Still moving at the limit. A bed that broke under its own weight at the run's
+          // material (a weak one: at c = 10 kPa the 315 small blocks of seed 1 break 1 178 times
+          // in the first 0.57 s, and the fragments still creep at 1 mm/s 1.4 s later) is what
+          // the experiment starts from: it goes on to the lid as it is, its release_time the
+          // limit. A bed that keeps moving without having broken is an error.
+          const auto& events = world_.breakage_events();
+          if (!events.empty()) {
+            begin_consolidation(elapsed);
+            return false;
+          }
           throw Error(ErrorCode::numerical_blowup,
                       fmt::format("the packing did not come to rest at the run's material within "
                                   "packing.settle_time_limit = {} s: a particle still moves at {:.3g} m/s, above "
-                                  "packing.rest_speed = {} m/s",
-                                  limit, st_.speed, params_.packing.rest_speed));
+                                  "packing.rest_speed = {} m/s{}",
+                                  limit, st_.speed, params_.packing.rest_speed,
+                                  events.empty() ? std::string(" (nothing broke)")
+                                                 : fmt::format(" (the last of {} breakage events at t = {:.3f} s)",
+                                                               events.size(), events.back().time)));
+        }
         st_.chunk_left = std::max<std::uint64_t>(1, steps_for(std::min(0.01, limit - elapsed), dt));
         st_.in_chunk = true;
       }
@@ -555,15 +569,19 @@ class ShearTest {
       report("release");
       st_.speed = largest_point_speed(world_);
       if (elapsed >= 0.02 - 0.5 * dt && st_.speed < params_.packing.rest_speed) {
-        result_.summary.release_time = elapsed;
-        place_lid();
-        st_.phase = Phase::consolidation;
-        st_.t0 = world_.time();
-        st_.in_chunk = false;
-        st_.consolidation_particles = static_cast<double>(world_.particle_count());
+        begin_consolidation(elapsed);
         return false;
       }
     }
+  }
+
+  void begin_consolidation(double release_time) {
+    result_.summary.release_time = release_time;
+    place_lid();
+    st_.phase = Phase::consolidation;
+    st_.t0 = world_.time();
+    st_.in_chunk = false;
+    st_.consolidation_particles = static_cast<double>(world_.particle_count());
   }
 
   // The lid, resting on the highest particle point, when there is a confining pressure: with

@@ -403,6 +403,35 @@ TEST_F(ShearBox, WeakParticlesBreakAndTheEventsAreRecorded) {
   }
 }
 
+// A bed that breaks under its own weight at the run's material (c = 10 kPa, the weakest ice of
+// the study) and still moves when the release's time is up goes on to the lid: that crumbled bed
+// is what the experiment starts from. Before, the run failed ("did not come to rest"), and with
+// it every c = 10 kPa run of the reference campaign.
+TEST_F(ShearBox, AReleaseStillMovingAfterBreakingGoesOnToTheLid) {
+  // The packing relabelled with a rest speed no bed reaches and a short release, so that the
+  // release always ends at its time limit (at c = 10 kPa this bed of large blocks would come to
+  // rest after 0.85 s; the study's small blocks, seed 1, still creep at 1 mm/s after 2 s).
+  Packing k = packing();
+  k.params.rest_speed = 1e-7;
+  k.params.settle_time_limit = 0.3;
+  ShearRunParams r = run_params();
+  r.packing = k.params;
+  r.breakage.internal_cohesion = 10.0e3;
+  r.fidelity.max_shear_displacement = 3.0 * r.fidelity.sample_interval;
+  r.analysis_window = 2.0 * r.fidelity.sample_interval;
+  const ShearRunResult res = run_shear_test(k, r);
+  fmt::print("  c = 10 kPa: release {:.3f} s, {} events before shearing, {} -> {} particles\n", res.summary.release_time,
+             res.summary.breakage_events_before_shearing, res.summary.initial_particles, res.summary.final_particles);
+  EXPECT_GT(res.summary.breakage_events_before_shearing, 0u);
+  EXPECT_NEAR(res.summary.release_time, 0.3, 2.0 * r.fidelity.time_step);  // not at rest: on at the limit
+  EXPECT_GT(res.summary.consolidation_time, 0.0);
+  EXPECT_EQ(res.series.size(), 3u);
+  // The same bed without breakage, still moving at the limit: an error that says nothing broke.
+  r.breakage.internal_cohesion = std::numeric_limits<double>::infinity();
+  checks::expect_error([&] { run_shear_test(k, r); }, ErrorCode::numerical_blowup,
+                       {"did not come to rest", "packing.settle_time_limit = 0.3 s", "(nothing broke)"});
+}
+
 // ---- the golden result ---------------------------------------------------------------------
 //
 // One small breaking shear run (large blocks, seed 1, c = 50 kPa, the test fidelity sheared to
