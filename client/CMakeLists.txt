@@ -9,7 +9,7 @@ rubble_set_warnings(rubble_campaign)
 # `rubble report` reads the runs' /series with rubble_hdf5 (read_run_series) and draws with
 # report/figures.py (found at this source path unless RUBBLE_REPORT_SCRIPT says otherwise, run by --python).
 add_executable(rubble src/main.cpp src/session.cpp src/output.cpp src/submit.cpp src/status.cpp src/runs.cpp
-  src/analysis.cpp src/report.cpp src/dashboard.cpp)
+  src/analysis.cpp src/report.cpp src/dashboard.cpp src/estimate.cpp)
 # `rubble dashboard`: cpp-httplib (Debian's libcpp-httplib-dev, found with pkg-config) serves the
 # pages of client/dashboard (the charting library from its node_modules, installed by npm in
 # deploy/setup.sh).

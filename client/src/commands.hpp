@@ -14,6 +14,9 @@ namespace rubble::client {
 
 // Expands and checks the campaign file; --dry-run prints the expansion without a server.
 int submit_command(Session* session, const std::string& file, bool dry_run, bool list);
+// The predicted cost of FILE's campaign per set, class and in total, and its wall time on
+// `workers` workers (rubble submit --dry-run --estimate; estimate.cpp).
+int estimate_command(const std::string& file, const std::string& calibration, int workers);
 // The expanded campaign of FILE as protobuf JSON on stdout (rubble submit --dry-run --spec-json).
 int submit_spec_json(const std::string& file);
 // rubble dashboard --listen HOST:PORT: the live campaign pages (dashboard.cpp).
@@ -21,7 +24,9 @@ int dashboard_command(Session& session, const std::string& listen, const std::st
                       const std::string& port_file);
 
 // One campaign's counts, throughput and ETA, optionally followed live; all campaigns without an id.
-int status_command(Session& session, const std::string& campaign_id, bool watch);
+// The remaining core-hours and an ETA from the cost model (estimate.cpp), priced with the
+// calibration at `calibration` (or the default one).
+int status_command(Session& session, const std::string& campaign_id, bool watch, const std::string& calibration);
 
 struct RunsQuery {
   std::string campaign_id, state, kind, configuration, format = "table";

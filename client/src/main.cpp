@@ -50,7 +50,9 @@ int main(int argc, char** argv) {
       ->envname("RUBBLE_TLS_CA");
 
   std::string file, campaign, run, output, format = "table", part = "configurations";
-  bool dry_run = false, list = false, spec_json = false, watch = false, force = false;
+  bool dry_run = false, list = false, spec_json = false, watch = false, force = false, estimate = false;
+  std::string calibration;
+  int workers = 1;
   RunsQuery query;
 
   CLI::App* submit = app.add_subcommand("submit", "expand a campaign file and submit it (idempotent)");
@@ -60,10 +62,19 @@ int main(int argc, char** argv) {
   submit->add_flag("--spec-json", spec_json,
                    "with --dry-run: print the expanded campaign (CampaignSpec) as protobuf JSON, nothing else "
                    "(what the Python package submits)");
+  submit->add_flag("--estimate", estimate,
+                   "with --dry-run: the predicted particle-steps and core-hours per set and in total, and the wall "
+                   "time on --workers workers (docs/performance.md, \"Knowing the cost\")");
+  submit->add_option("--workers", workers, "with --estimate: workers (one core each) for the wall time")
+      ->capture_default_str();
+  submit->add_option("--calibration", calibration,
+                     "with --estimate: the rates to price with (default: cost-calibration.json beside this "
+                     "executable, written by rubble-sim calibrate; else the built-in one)");
 
   CLI::App* status = app.add_subcommand("status", "counts by state, throughput and ETA; campaigns without an id");
   status->add_option("CAMPAIGN", campaign, "campaign id");
   status->add_flag("--watch", watch, "follow the campaign until it is done");
+  status->add_option("--calibration", calibration, "the cost model's rates (as for submit --estimate)");
 
   CLI::App* runs = app.add_subcommand("runs", "list runs with their results");
   runs->add_option("--campaign", query.campaign_id, "campaign id");
@@ -127,10 +138,15 @@ int main(int argc, char** argv) {
       fmt::print(stderr, "rubble: --spec-json needs --dry-run\n");
       return exit_invalid_input;
     }
+    if (*submit && (estimate || calibration.size() > 0 || workers != 1) && !dry_run) {
+      fmt::print(stderr, "rubble: --estimate, --workers and --calibration need --dry-run\n");
+      return exit_invalid_input;
+    }
+    if (*submit && dry_run && estimate) return estimate_command(file, calibration, workers);
     if (*submit && dry_run) return spec_json ? submit_spec_json(file) : submit_command(nullptr, file, true, list);
     Session session(rubble::net::make_endpoint(g.server, g.token_file, g.tls_ca));
     if (*submit) return submit_command(&session, file, false, list);
-    if (*status) return status_command(session, campaign, watch);
+    if (*status) return status_command(session, campaign, watch, calibration);
     if (*runs) return runs_command(session, query);
     if (*fetch) return fetch_command(session, run, output, force);
     if (*cancel) return cancel_command(session, run, campaign);

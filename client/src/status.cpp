@@ -1,4 +1,5 @@
 // rubble status [CAMPAIGN] [--watch]
+#include <algorithm>
 #include <chrono>
 #include <optional>
 #include <thread>
@@ -8,6 +9,7 @@
 #include <fmt/format.h>
 
 #include "commands.hpp"
+#include "estimate.hpp"
 #include "output.hpp"
 
 namespace rubble::client {
@@ -152,13 +154,52 @@ int watch_campaign(Session& s, const std::string& id) {
 
 }  // namespace
 
-int status_command(Session& s, const std::string& campaign_id, bool watch) {
+// The cost model's view of what is left (estimate.cpp): every run not ended, priced from its
+// parameters, a running one by the share of δ_max still to shear.
+void print_model_line(Session& s, const std::string& campaign_id, const std::string& calibration) {
+  try {
+    const CostCalibration cal = load_calibration(calibration);
+    v1::ListRunsRequest request;
+    request.set_campaign_id(campaign_id);
+    request.set_page_size(1000);
+    double remaining = 0.0, longest = 0.0;
+    std::int64_t open = 0, running = 0;
+    do {
+      const v1::ListRunsResponse r = s.call(&v1::RunService::Stub::ListRuns, s.runs(), request);
+      for (const v1::Run& run : r.runs()) {
+        const v1::RunState st = run.state();
+        if (st != v1::RUN_STATE_WAITING && st != v1::RUN_STATE_QUEUED && st != v1::RUN_STATE_RUNNING) continue;
+        const double left = run_cost_seconds(run, cal) * remaining_fraction(run);
+        remaining += left;
+        longest = std::max(longest, left);
+        ++open;
+        if (st == v1::RUN_STATE_RUNNING) ++running;
+      }
+      request.set_page_token(r.next_page_token());
+    } while (!request.page_token().empty());
+    if (open == 0) {
+      fmt::print("  cost model: nothing left to run\n");
+      return;
+    }
+    const std::string eta =
+        running > 0 ? format_duration(std::max(remaining / static_cast<double>(running), longest)) : "unknown";
+    fmt::print("  cost model: {:.4g} core-hours remaining in {} runs not ended; ETA {} at the {} run{} running now "
+               "(longest remaining run {})\n",
+               remaining / 3600.0, open, eta, running, running == 1 ? "" : "s", format_duration(longest));
+    fmt::print("  cost model rates: {}\n", printable(describe(cal)));
+  } catch (const Error& e) {
+    fmt::print("  cost model: unavailable: {}\n", printable(e.what()));
+  }
+}
+
+int status_command(Session& s, const std::string& campaign_id, bool watch, const std::string& calibration) {
   if (campaign_id.empty()) return list_campaigns(s);
   if (watch) return watch_campaign(s, campaign_id);
   v1::GetCampaignRequest request;
   request.set_id(campaign_id);
   const v1::Campaign c = s.call(&v1::CampaignService::Stub::GetCampaign, s.campaigns(), request);
   print_campaign(c, first_progress(s, campaign_id));
+  print_model_line(s, campaign_id, calibration);
   return exit_ok;
 }
 

@@ -112,7 +112,7 @@ PackingCost estimate_packing(const PackingParams& p, const CostCalibration& c) {
   k.cost_class = size_of(p) + "/intact";
   const CostRates& rates = rates_of(c, k.cost_class);
   k.blocks = static_cast<double>(p.block_count());
-  k.particle_steps = k.blocks * rates.packing_steps;
+  k.particle_steps = k.blocks * rates.packing_steps * std::pow(p.box_length / 0.6, c.packing_length_exponent);
   k.core_seconds = 1e-9 * rates.ns_packing * k.particle_steps * (p.layers > 1 ? c.polyhedron_factor : 1.0);
   return k;
 }
@@ -136,6 +136,7 @@ std::string to_json(const CostCalibration& c) {
   j["created"] = c.created;
   j["engine_version"] = c.engine_version;
   j["polyhedron_factor"] = c.polyhedron_factor;
+  j["packing_length_exponent"] = c.packing_length_exponent;
   nlohmann::ordered_json classes = nlohmann::ordered_json::object();
   for (const auto& [key, r] : c.classes) {
     classes[key] = {{"porosity", r.porosity},
@@ -167,6 +168,7 @@ CostCalibration calibration_from_json(const std::string& text, const std::string
   c.created = j.value("created", "");
   c.engine_version = j.value("engine_version", "");
   c.polyhedron_factor = number(j, "polyhedron_factor", "", source);
+  c.packing_length_exponent = number(j, "packing_length_exponent", "", source);
   if (!j.contains("classes") || !j.at("classes").is_object() || j.at("classes").empty())
     throw Error(ErrorCode::invalid_input, fmt::format("cost calibration {}: 'classes' is missing or empty", source),
                 ErrorSubject{"classes", "", ""});

@@ -23,6 +23,15 @@ if(TARGET rubble-server AND TARGET rubble-worker AND TARGET rubble)
   set_tests_properties(test_report PROPERTIES LABELS "service" TIMEOUT 600 RUN_SERIAL TRUE
                        ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
 
+  # The cost of a campaign (issue 17): rubble submit --dry-run --estimate on the reference
+  # campaign, the cost model's line of rubble status, rubble-worker --threads auto.
+  add_test(NAME test_estimate
+           COMMAND ${RUBBLE_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_estimate.py
+                   --server $<TARGET_FILE:rubble-server> --worker $<TARGET_FILE:rubble-worker>
+                   --client $<TARGET_FILE:rubble> --stubs ${PROJECT_BINARY_DIR}/proto/python)
+  set_tests_properties(test_estimate PROPERTIES LABELS "service" TIMEOUT 300 RUN_SERIAL TRUE
+                       ENVIRONMENT PYTHONDONTWRITEBYTECODE=1)
+
   # The Python package (client/python/rubble) against the CLI's answers on one campaign, bad
   # input, a lost server.
   add_test(NAME test_python_client

@@ -70,11 +70,12 @@ class Cluster:
             while_stopped()
         self.start_server()
 
-    def start_worker(self, name, until_drained=False):
+    def start_worker(self, name, until_drained=False, extra=()):
         args = [ARGS.worker, "--server", self.address, "--token-file", os.path.join(self.tmp, "worker.token"),
                 "--name", name, "--poll-seconds", "0.3", "--work-dir", os.path.join(self.tmp, "work-" + name)]
         if until_drained:
             args.append("--until-drained")
+        args += list(extra)
         if self.tls_ca:
             args += ["--tls-ca", self.tls_ca]
         return self._spawn(name, args)

@@ -1,6 +1,6 @@
 // rubble-worker: leases runs from a rubble-server, runs the engine, sends the results back.
 //
-//   rubble-worker [--server HOST:PORT] [--token-file F] [--tls-ca F] [--threads N]
+//   rubble-worker [--server HOST:PORT] [--token-file F] [--tls-ca F] [--threads N|auto]
 //                 [--until-drained] [--poll-seconds S] [--work-dir DIR] [--name NAME]
 //                 [--checkpoint-minutes M]
 //
@@ -8,6 +8,7 @@
 // without counting an attempt) and exit 0; a shear run first writes and uploads a checkpoint,
 // which the next worker resumes from. Checkpoints also go up every M minutes of wall time
 // (default 10; 0: no checkpoints at all). Exit statuses: docs/client.md.
+#include <charconv>
 #include <atomic>
 #include <csignal>
 #include <cstdlib>
@@ -67,7 +68,7 @@ void setup_logging() {
 int main(int argc, char** argv) {
   CLI::App app{"rubble-worker: run shear-box jobs leased from a rubble-server (see docs/client.md)"};
   std::string server = "127.0.0.1:50051", token_file, tls_ca, work_dir, name;
-  int threads = 1;
+  std::string threads = "1";
   double poll_seconds = 2.0, give_up_seconds = 300.0, checkpoint_minutes = 10.0;
   bool until_drained = false;
   app.add_option("--server", server, "server address HOST:PORT")->envname("RUBBLE_SERVER")->capture_default_str();
@@ -75,8 +76,9 @@ int main(int argc, char** argv) {
       ->envname("RUBBLE_WORKER_TOKEN_FILE");
   app.add_option("--tls-ca", tls_ca, "PEM root certificates: connect with TLS, verifying the server against them")
       ->envname("RUBBLE_TLS_CA");
-  app.add_option("--threads", threads, "engine threads per run (results do not depend on it)")
-      ->check(CLI::Range(1, 256))
+  app.add_option("--threads", threads,
+                 "engine threads per run, 1 to 256, or auto: one per 700 blocks of the run, up to the cores this "
+                 "process may use (results do not depend on it)")
       ->capture_default_str();
   app.add_flag("--until-drained", until_drained, "exit once the queue is drained: nothing to lease and nothing left unfinished, twice in a row");
   app.add_option("--poll-seconds", poll_seconds, "pause between Lease calls when nothing is runnable")
@@ -117,7 +119,18 @@ int main(int argc, char** argv) {
                                       rubble::net::printable(options.name) != options.name
                                           ? ", with control characters or bytes that are not UTF-8"
                                           : ""));
-    options.threads = threads;
+    if (threads == "auto") {
+      options.threads = 0;
+    } else {
+      int n = 0;
+      const auto [end, ec] = std::from_chars(threads.data(), threads.data() + threads.size(), n);
+      if (ec != std::errc() || end != threads.data() + threads.size() || n < 1 || n > 256)
+        throw rubble::Error(rubble::ErrorCode::invalid_input,
+                            fmt::format("--threads {}: threads per run are a whole number from 1 to 256, or auto",
+                                        rubble::net::clip_utf8(rubble::net::printable(threads), 40)),
+                            rubble::ErrorSubject{"--threads", threads, "threads"});
+      options.threads = n;
+    }
     options.until_drained = until_drained;
     options.checkpoint_seconds = checkpoint_minutes * 60.0;
     options.poll = std::chrono::milliseconds(static_cast<long>(poll_seconds * 1000.0));

@@ -12,6 +12,8 @@
 #include "lease_keeper.hpp"
 #include "rubble/checkpointer.hpp"
 #include "rubble/config.hpp"
+#include "rubble/cost_model.hpp"
+#include "rubble/config.hpp"
 #include "rubble/net/printable.hpp"
 #include "rubble/error.hpp"
 #include "rubble/sha256.hpp"
@@ -153,9 +155,24 @@ grpc::Status Worker::with_retries(Call&& call, std::chrono::seconds budget, Retr
   }
 }
 
+// Threads for a run of this packing: the worker's --threads, or with --threads auto one per
+// kParticlesPerThread blocks up to the cores this process may use.
+int Worker::threads_for(const PackingParams& packing, const std::string& run) const {
+  if (options_.threads > 0) return options_.threads;
+  const int blocks = packing.block_count() * packing.layers;
+  const int cores = available_cores();
+  const int threads = auto_threads(blocks, cores);
+  spdlog::info("run {}: {} blocks, {} core{} -> {} thread{} (--threads auto)", run, blocks, cores, cores == 1 ? "" : "s",
+               threads, threads == 1 ? "" : "s");
+  return threads;
+}
+
 ExitStatus Worker::run() {
-  spdlog::info("worker {} polling {} ({} thread{}, work dir {})", options_.name, options_.endpoint.address,
-               options_.threads, options_.threads == 1 ? "" : "s", options_.work_dir);
+  spdlog::info("worker {} polling {} ({}, work dir {})", options_.name, options_.endpoint.address,
+               options_.threads > 0 ? fmt::format("{} thread{}", options_.threads, options_.threads == 1 ? "" : "s")
+                                    : fmt::format("threads auto: one per {:.0f} blocks, up to {} cores",
+                                                  kParticlesPerThread, available_cores()),
+               options_.work_dir);
   int empty_leases = 0;
   while (!stop_.load()) {
     v1::LeaseRequest request;
@@ -257,7 +274,9 @@ JobOutput Worker::execute(const v1::LeaseResponse& lease, LeaseKeeper& keeper, c
         keeper.report(p);
         return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost();
       };
-      return run_packing_job(job.parameters_json(), options_.threads, artifact_path, progress);
+      return run_packing_job(job.parameters_json(),
+                             threads_for(packing_params_from_json(job.parameters_json()), short_id(job.run_id())),
+                             artifact_path, progress);
     }
     case v1::JOB_KIND_SHEAR:
       return execute_shear(lease, keeper, artifact_path, packing_path, checkpoint_path);
@@ -275,7 +294,7 @@ JobOutput Worker::execute_shear(const v1::LeaseResponse& lease, LeaseKeeper& kee
   const std::string id = short_id(job.run_id());
   ShearJob sj;
   sj.parameters_json = job.parameters_json();
-  sj.threads = options_.threads;
+  sj.threads = threads_for(shear_run_params_from_json(job.parameters_json()).packing, id);
   sj.output_path = artifact_path;
   std::optional<ShearCheckpoint> from;
   if (job.has_checkpoint()) from = fetch_checkpoint(lease, keeper, checkpoint_path + ".leased", sj.resume_meta);

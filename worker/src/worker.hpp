@@ -20,7 +20,7 @@ struct Options {
   net::Endpoint endpoint;
   std::string name;            // reported with each lease and result
   std::string work_dir;        // temporary files
-  int threads = 1;             // engine threads per run
+  int threads = 1;             // engine threads per run; 0: auto (rubble::auto_threads per run)
   bool until_drained = false;  // exit once the server twice has nothing to lease
   std::chrono::milliseconds poll{2000};       // between Lease calls when nothing is runnable
   std::chrono::seconds give_up{300};          // the server unreachable this long: exit
@@ -39,6 +39,7 @@ class Worker {
  private:
   enum class Outcome { done, stopped };
   Outcome process(const v1::LeaseResponse& lease);
+  int threads_for(const PackingParams& packing, const std::string& run) const;
   JobOutput execute(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& artifact_path,
                     const std::string& packing_path, const std::string& checkpoint_path);
   void fetch_packing(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& path);

@@ -10,8 +10,8 @@
 //   shearing       N̄ · δ_max / (δ̇ Δt) particle-steps, N̄ = N0 (1 + g δ_max / 2) with g the
 //                  fragments per block per metre of δ, at ns_shear ns each; a breakage check
 //                  every k steps costs ns_intact + (ns_breaking − ns_intact) / k
-//   its packing    deposited blocks · steps of the packing procedure, at ns_packing ns each;
-//                  counted once per distinct packing (a campaign shares them)
+//   its packing    deposited blocks · steps of the packing procedure (growing as L^a), at
+//                  ns_packing ns each; counted once per distinct packing (a campaign shares them)
 // Rates come per class: block size × breakage (c finite or not), measured on the study's box
 // (L = 0.6 m); the cost per particle-step is taken to be independent of L (measured: see
 // docs/performance.md). Polyhedron-mode runs are priced at prism rates × polyhedron_factor.
@@ -39,6 +39,10 @@ struct CostCalibration {
   std::string engine_version;
   std::string source;                  // the file it was read from ("" when built in)
   double polyhedron_factor = 14.7;     // polyhedron / prism cost per particle-step
+  // Packing steps grow with the box: steps(L) = packing_steps (L / 0.6 m)^a. Measured with
+  // small blocks, seed 1: 1.03 M steps at 0.6 m, 1.91 M at 3.0 m (coming to rest takes 8.5 s
+  // there), a = 0.38. Kept by rubble-sim calibrate, which measures L = 0.6 m only.
+  double packing_length_exponent = 0.38;
   // "small/breaking", "small/intact", "large/breaking", "large/intact".
   std::map<std::string, CostRates> classes;
 };
