@@ -319,24 +319,6 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   for (std::size_t i = 0; i < n; ++i) {
     if (!loads[i].origin) continue;
     const Vec2 o = loads[i].point;
-    // The edges that can hold an end point within L_crit of O. A filter only, in front of the
-    // exact tests below: an edge whose nearest point is farther than L_crit (with a margin far
-    // above the round-off of either distance) has no mesh point with |d|^2 <= L_crit^2, so the
-    // search evaluates exactly the candidates it evaluated without the filter.
-    EdgeMask reach = 0;
-    if (std::isfinite(l_crit2)) {
-      for (int k = 0; k < ne; ++k) {
-        const MeshEdge& e = edges[static_cast<std::size_t>(k)];
-        const Vec2 w0 = e.start - o;
-        const double a2 = e.along.squaredNorm(), b1 = e.along.dot(w0), w2 = w0.squaredNorm();
-        const double s = a2 > 0.0 ? std::clamp(-b1 / a2, 0.0, 1.0) : 0.0;
-        const double dist2 = (w0 + s * e.along).squaredNorm();
-        if (!(dist2 > l_crit2 + 1e-12 * (w2 + a2))) reach |= EdgeMask{1} << k;
-      }
-      if (reach == 0) continue;
-    } else {
-      reach = ~EdgeMask{0};
-    }
     const double fox = loads[i].force.x(), foy = loads[i].force.y();
     std::size_t others = 0;
     for (std::size_t k = 0; k < n; ++k) {
@@ -351,7 +333,6 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
     }
     const EdgeMask on_edges = edges_near(omega, o, band);
     for (int k = 0; k < ne; ++k) {
-      if (!((reach >> k) & 1U)) continue;  // no mesh point of edge k within L_crit
       if ((on_edges >> k) & 1U) continue;  // every point of edge k lies along O's edge
       const bool on_prev = (on_edges >> (k == 0 ? ne - 1 : k - 1)) & 1U;  // its start vertex does too
       const MeshEdge& e = edges[static_cast<std::size_t>(k)];

@@ -230,6 +230,14 @@ void World<Mode>::set_boundary_friction(std::uint32_t k, double friction) {
 }
 
 template <class Mode>
+void World<Mode>::set_threads(int threads) {
+  if (threads < 1 || threads > 256)
+    throw Error(ErrorCode::invalid_input, fmt::format("threads = {} is outside [1, 256]", threads),
+                ErrorSubject{"threads", fmt::format("{}", threads), "threads"});
+  params_.threads = threads;
+}
+
+template <class Mode>
 void World<Mode>::set_global_damping(double rate) {
   require_range("global_damping", rate, "1/s", 0.0, 1.0e6);
   params_.global_damping = rate;
@@ -363,8 +371,9 @@ void World<Mode>::kick(double h) {
 template <class Mode>
 void World<Mode>::drift(double dt) {
   const int n = static_cast<int>(position_.size());
-  // Drift and place each particle in one pass over its data.
-  parallel_for(n, params_.threads, params_.parallel_min_items, [&](int i) {
+  // Drift and place each particle in one pass over its data (tens of ns per particle: parallel
+  // from an eighth of the items the cheap loops need).
+  parallel_for(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int i) {
     position_[i] += dt * velocity_[i];
     Mode::drift_rotation(orientation_[i], angular_velocity_[i], inertia_[i], inv_inertia_[i], dt);
     Mode::place(body_shape_[i], position_[i], orientation_[i], world_shape_[i]);
@@ -498,7 +507,8 @@ template <class Mode>
 void World<Mode>::compute_contacts(double dt) {
   const int np = static_cast<int>(pairs_.size());
   const double inv_density = 1.0 / params_.density;
-  parallel_for(np, params_.threads, params_.parallel_min_items, [&](int k) {
+  // About 100 ns per pair: parallel from an eighth of parallel_min_items, like the breakage search.
+  parallel_for(np, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int k) {
     ContactPair<Mode>& p = pairs_[k];
     const std::uint32_t i = p.i;
     ContactGeometry<Mode::dim> g;

@@ -452,6 +452,43 @@ Result run_scale(const std::string& name, int target, const Options& opt) {
   return r;
 }
 
+// --- threads_N: one thread against two, on the same state -------------------------------------
+//
+// The brick bed of N blocks (as scale_N), breakage checked every step at c = 250 kPa; two copies
+// step side by side in alternating chunks (so that the host's load, which on this shared machine
+// changes the second core's speed from minute to minute, hits both alike), one on 1 thread and
+// one on 2. Reported: the speed-up, and whether the copies stayed bit-identical.
+void run_threads(const std::string& name, int target, const Options& opt) {
+  Result r;
+  r.name = name;
+  Options one = opt;
+  one.scale_threads = 1;
+  auto world = brick_bed(name, target, one, 1.0, r);
+  rubble::BreakageParams b;
+  b.internal_cohesion = 250e3;
+  world->set_breakage(b);
+  PrismWorld serial = *world;
+  PrismWorld parallel = *world;
+  parallel.set_threads(2);
+  const std::uint64_t chunk = scaled(std::max<std::uint64_t>(20, 600'000ULL / static_cast<std::uint64_t>(target)),
+                                     opt.steps_scale, 10);
+  const int chunks = 10;
+  double t1 = 0.0, t2 = 0.0;
+  for (int k = 0; k < chunks; ++k) {
+    auto c0 = Clock::now();
+    serial.run(chunk);
+    t1 += seconds_since(c0);
+    c0 = Clock::now();
+    parallel.run(chunk);
+    t2 += seconds_since(c0);
+  }
+  const double ps = static_cast<double>(world->particle_count()) * static_cast<double>(chunk) * chunks;
+  fmt::print("bench case={} particles={} speedup_2_over_1={:.3f} ns_per_particle_step_t1={:.1f} "
+             "ns_per_particle_step_t2={:.1f} identical={} splits={}\n",
+             name, world->particle_count(), t1 / t2, 1e9 * t1 / ps, 1e9 * t2 / ps,
+             serial.state_hash() == parallel.state_hash() ? 1 : 0, serial.breakage_counters().splits);
+}
+
 // --- checkpoint: size and write/read time of a checkpoint at 260, 1 300 and 16 000 blocks -------
 //
 // The world's state of a brick bed settled as the scale cases are, as a checkpoint file
@@ -520,7 +557,8 @@ void run_checkpoint_case(const Options& opt) {
 int main(int argc, char** argv) {
   CLI::App app{"rubble-bench: particle-steps per second and memory of the DEM step"};
   const std::vector<std::string> all = {"bed260_t1", "bed260_t2", "bed260_poly_t1", "breakage_overhead", "scale_250",
-                                        "scale_1000", "scale_4000", "scale_16000", "checkpoint"};
+                                        "scale_1000", "scale_4000", "scale_16000", "checkpoint", "threads_300",
+                                        "threads_700", "threads_1600", "threads_4000"};
   std::vector<std::string> cases;
   Options opt;
   app.add_option("--case", cases, "case to run (repeatable); default: all")
@@ -555,6 +593,9 @@ int main(int argc, char** argv) {
       }
       if (name == "bed260_t1") {
         r = run_bed260(name, 1, opt);
+      } else if (name.rfind("threads_", 0) == 0) {
+        run_threads(name, std::stoi(name.substr(8)), opt);
+        continue;
       } else if (name == "bed260_t2") {
         r = run_bed260(name, 2, opt);
       } else if (name == "bed260_poly_t1") {

@@ -143,6 +143,8 @@ class World {
   // A free lid rotates under the torque of its contacts (the default); a guided one does not.
   void set_lid_rotation_free(std::uint32_t b, bool free);
   void set_global_damping(double rate);             // 1/s
+  // Threads of the following steps (>= 1). Results do not depend on it.
+  void set_threads(int threads);
   // This boundary's own particle-boundary friction (validated, [0, 10]).
   void set_boundary_friction(std::uint32_t b, double friction);
   void set_gravity(const Vec& g);
