@@ -547,8 +547,15 @@ int cmd_calibrate(const std::string& out_arg, double segment) {
       rates.porosity = 1.0 - n0 * v_block / box;  // so that the model gives this packing's count at this L
       const double n_start =
           static_cast<double>(r.summary.initial_particles + r.summary.breakage_events_before_shearing);
-      rates.growth_per_metre =
+      // Growth is physics, not the machine's: it comes from complete runs (the built-in file);
+      // a short segment sees the breakage of its first centimetres only (large blocks, seed 1:
+      // none in 2 cm, 94 events in 0.4 m). The segment's own count is printed for comparison.
+      const double segment_growth =
           breaking ? std::max(0.0, static_cast<double>(r.summary.final_particles) - n_start) / (n_start * segment) : 0.0;
+      const std::string key = std::string(size) + (breaking ? "/breaking" : "/intact");
+      const CostCalibration builtin = builtin_calibration();
+      rates.growth_per_metre = builtin.classes.count(key) ? builtin.classes.at(key).growth_per_metre : segment_growth;
+      if (builtin.classes.count(key)) rates.factor_at_3m = builtin.classes.at(key).factor_at_3m;
       rates.before_shearing_time = r.summary.shear_start_time;
       rates.ns_before_shearing =
           1e9 * prof.before_shearing.total() / static_cast<double>(std::max<std::uint64_t>(1, prof.particle_steps_before_shearing));
@@ -556,11 +563,10 @@ int cmd_calibrate(const std::string& out_arg, double segment) {
           1e9 * prof.shearing.total() / static_cast<double>(std::max<std::uint64_t>(1, prof.particle_steps_shearing));
       rates.packing_steps = static_cast<double>(k.particle_steps) / static_cast<double>(std::max<std::uint64_t>(1, k.blocks_placed));
       rates.ns_packing = 1e9 * pack_s / static_cast<double>(std::max<std::uint64_t>(1, k.particle_steps));
-      const std::string key = std::string(size) + (breaking ? "/breaking" : "/intact");
       fmt::print(stderr,
                  "calibrate: {:<15} {:.0f} blocks, {:.1f} ns per particle-step before shearing, {:.1f} while shearing, "
-                 "{:.3g} fragments per block per m of δ\n",
-                 key, n0, rates.ns_before_shearing, rates.ns_shearing, rates.growth_per_metre);
+                 "{:.3g} fragments per block per m of δ (complete runs; this segment: {:.3g})\n",
+                 key, n0, rates.ns_before_shearing, rates.ns_shearing, rates.growth_per_metre, segment_growth);
       cal.classes[key] = rates;
     }
   }

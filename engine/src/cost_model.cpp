@@ -97,11 +97,13 @@ RunCost estimate_run(const ShearRunParams& p, const CostCalibration& c) {
   r.particle_steps_shearing = r.mean_particles * f.max_shear_displacement / (f.shear_rate * dt);
   // The breakage check's share of a particle-step scales with how often it runs.
   const int k = std::max(1, f.breakage_check_interval);
-  const double ns_shear =
-      breaking ? intact.ns_shearing + (rates.ns_shearing - intact.ns_shearing) / k : rates.ns_shearing;
+  auto at_length = [&](const CostRates& x, double ns) {
+    return ns * (1.0 + (x.factor_at_3m - 1.0) * std::max(0.0, p.packing.box_length - 0.6) / 2.4);
+  };
+  const double i_shear = at_length(intact, intact.ns_shearing), i_before = at_length(intact, intact.ns_before_shearing);
+  const double ns_shear = breaking ? i_shear + (at_length(rates, rates.ns_shearing) - i_shear) / k : i_shear;
   const double ns_before =
-      breaking ? intact.ns_before_shearing + (rates.ns_before_shearing - intact.ns_before_shearing) / k
-               : rates.ns_before_shearing;
+      breaking ? i_before + (at_length(rates, rates.ns_before_shearing) - i_before) / k : i_before;
   r.seconds_before = 1e-9 * mode_factor * ns_before * r.particle_steps_before;
   r.seconds_shearing = 1e-9 * mode_factor * ns_shear * r.particle_steps_shearing;
   return r;
@@ -144,6 +146,7 @@ std::string to_json(const CostCalibration& c) {
                     {"before_shearing_time", r.before_shearing_time},
                     {"ns_before_shearing", r.ns_before_shearing},
                     {"ns_shearing", r.ns_shearing},
+                    {"factor_at_3m", r.factor_at_3m},
                     {"packing_steps", r.packing_steps},
                     {"ns_packing", r.ns_packing}};
   }
@@ -180,6 +183,7 @@ CostCalibration calibration_from_json(const std::string& text, const std::string
     r.before_shearing_time = number(v, "before_shearing_time", where, source);
     r.ns_before_shearing = number(v, "ns_before_shearing", where, source);
     r.ns_shearing = number(v, "ns_shearing", where, source);
+    r.factor_at_3m = v.contains("factor_at_3m") ? number(v, "factor_at_3m", where, source) : 1.0;
     r.packing_steps = number(v, "packing_steps", where, source);
     r.ns_packing = number(v, "ns_packing", where, source);
     if (!(r.porosity < 1.0))

@@ -76,10 +76,13 @@ def test_dry_run(cluster):
     assert sum(int(r[1]) for r in classes) == 395, classes
     assert abs(sum(float(r[3]) for r in classes) + hours["packings"] - hours["total"]) <= 0.011 * 8, classes
     by = {r[0]: r for r in classes}
-    # Small blocks in boxes up to 3 m (mean L = 2.1 m) against L = 0.6 m: 3.5x the blocks a run.
+    # Small blocks in boxes of 1.2 ... 3 m (mean L = 2.1 m) against L = 0.6 m: 3.5x the blocks a
+    # run, each particle-step dearer by up to the calibration's factor at 3 m.
     long_b = float(by["small/breaking, L > 0.6 m"][4])
     short_b = float(by["small/breaking, L = 0.6 m"][4])
-    assert 3.0 < long_b / short_b < 4.0, (long_b, short_b)
+    with open(os.path.join(HERE, "..", "..", "engine", "presets", "cost-calibration.json")) as f:
+        factor = json.load(f)["classes"]["small/breaking"]["factor_at_3m"]
+    assert 3.4 < long_b / short_b < 3.6 * factor, (long_b, short_b, factor)
     # Breaking costs more than its intact twin.
     assert float(by["small/intact, L = 0.6 m"][4]) < short_b
     # Wall time on 16 workers: max(total / 16, critical path).

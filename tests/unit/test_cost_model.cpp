@@ -65,6 +65,12 @@ TEST(CostModel, LengthRateStepAndIntervalScaleTheCost) {
   const RunCost longer = estimate_run(run("[box]\nlength = 1.2\n[breakage]\ncohesion = 250e3\n"), c);
   EXPECT_NEAR(longer.particles / base.particles, 2.0, 1e-12);
   EXPECT_NEAR(longer.core_seconds() / base.core_seconds(), 2.0, 1e-12);
+  // With a cost factor of 1.6 at 3 m: at 1.8 m, halfway, every ns is 1.3 x (both classes).
+  CostCalibration grown = c;
+  grown.classes["small/breaking"].factor_at_3m = 1.6;
+  grown.classes["small/intact"].factor_at_3m = 1.6;
+  const ShearRunParams p18 = run("[box]\nlength = 1.8\n[breakage]\ncohesion = 250e3\n");
+  EXPECT_NEAR(estimate_run(p18, grown).core_seconds() / estimate_run(p18, c).core_seconds(), 1.3, 1e-12);
   // 2.5x the shearing rate: 1/2.5 of the shearing steps.
   const RunCost fast = estimate_run(run("[breakage]\ncohesion = 250e3\n[fidelity]\npreset = \"fast\"\n"), c);
   EXPECT_NEAR(base.particle_steps_shearing / fast.particle_steps_shearing, 2.5, 1e-12);

@@ -13,8 +13,7 @@
 //   its packing    deposited blocks · steps of the packing procedure (growing as L^a), at
 //                  ns_packing ns each; counted once per distinct packing (a campaign shares them)
 // Rates come per class: block size × breakage (c finite or not), measured on the study's box
-// (L = 0.6 m); the cost per particle-step is taken to be independent of L (measured: see
-// docs/performance.md). Polyhedron-mode runs are priced at prism rates × polyhedron_factor.
+// (L = 0.6 m), scaled with L by a factor measured at L = 3.0 m (CostRates::factor_at_3m). Polyhedron-mode runs are priced at prism rates × polyhedron_factor.
 #include <cstdint>
 #include <map>
 #include <string>
@@ -29,6 +28,11 @@ struct CostRates {
   double before_shearing_time = 0.3;   // T_prep: release + consolidation, simulated s
   double ns_before_shearing = 250.0;   // wall ns per particle-step, release + consolidation
   double ns_shearing = 250.0;          // wall ns per particle-step while shearing
+  // The cost per particle-step grows with the box (measured at L = 3.0 m against 0.6 m, small
+  // blocks, seed 1, one thread): ns(L) = ns (1 + (f − 1)(L − 0.6 m) / 2.4 m), f this factor,
+  // from L = 0.6 m on (1 below). Like the growth, kept by rubble-sim calibrate (which measures
+  // L = 0.6 m only).
+  double factor_at_3m = 1.0;
   double packing_steps = 1.0e5;        // steps of the packing procedure
   double ns_packing = 250.0;           // wall ns per particle-step of the packing
 };
