@@ -157,8 +157,17 @@ grpc::Status Worker::with_retries(Call&& call, std::chrono::seconds budget, Retr
 
 // Threads for a run of this packing: the worker's --threads, or with --threads auto one per
 // kParticlesPerThread blocks up to the cores this process may use.
-int Worker::threads_for(const PackingParams& packing, const std::string& run) const {
+// The parameters are read only for auto, and a job whose parameters do not parse gets one
+// thread here: the engine then reports what is wrong with them, in its own order (the packing's
+// download and checksum first).
+int Worker::threads_for(const std::string& parameters_json, bool packing_job, const std::string& run) const {
   if (options_.threads > 0) return options_.threads;
+  PackingParams packing;
+  try {
+    packing = packing_job ? packing_params_from_json(parameters_json) : shear_run_params_from_json(parameters_json).packing;
+  } catch (const Error&) {
+    return 1;
+  }
   const int blocks = packing.block_count() * packing.layers;
   const int cores = available_cores();
   const int threads = auto_threads(blocks, cores);
@@ -274,8 +283,7 @@ JobOutput Worker::execute(const v1::LeaseResponse& lease, LeaseKeeper& keeper, c
         keeper.report(p);
         return !stop_.load() && !keeper.cancel_requested() && !keeper.lease_lost();
       };
-      return run_packing_job(job.parameters_json(),
-                             threads_for(packing_params_from_json(job.parameters_json()), short_id(job.run_id())),
+      return run_packing_job(job.parameters_json(), threads_for(job.parameters_json(), true, short_id(job.run_id())),
                              artifact_path, progress);
     }
     case v1::JOB_KIND_SHEAR:
@@ -294,7 +302,7 @@ JobOutput Worker::execute_shear(const v1::LeaseResponse& lease, LeaseKeeper& kee
   const std::string id = short_id(job.run_id());
   ShearJob sj;
   sj.parameters_json = job.parameters_json();
-  sj.threads = threads_for(shear_run_params_from_json(job.parameters_json()).packing, id);
+  sj.threads = threads_for(job.parameters_json(), false, id);
   sj.output_path = artifact_path;
   std::optional<ShearCheckpoint> from;
   if (job.has_checkpoint()) from = fetch_checkpoint(lease, keeper, checkpoint_path + ".leased", sj.resume_meta);

@@ -39,7 +39,7 @@ class Worker {
  private:
   enum class Outcome { done, stopped };
   Outcome process(const v1::LeaseResponse& lease);
-  int threads_for(const PackingParams& packing, const std::string& run) const;
+  int threads_for(const std::string& parameters_json, bool packing_job, const std::string& run) const;
   JobOutput execute(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& artifact_path,
                     const std::string& packing_path, const std::string& checkpoint_path);
   void fetch_packing(const v1::LeaseResponse& lease, LeaseKeeper& keeper, const std::string& path);
