@@ -1,6 +1,8 @@
 #pragma once
 // Inside the engine: the one parallel loop of a step (world.cpp, world_breakage.cpp).
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 
 namespace rubble::detail {
 
@@ -28,8 +30,45 @@ void parallel_for(int n, int threads, int min_parallel, F&& f) {
     for (int i = 0; i < n; ++i) f(i);
     return;
   }
+  // Chunks of 64 items handed out on demand: the costs of the items of one loop differ (pairs
+  // that touch or not, particles near or far from failing) and, in index order, cluster in
+  // space, so that halves of equal length are not halves of equal work.
 #pragma omp parallel for schedule(static) num_threads(threads)
   for (int i = 0; i < n; ++i) f(i);
+}
+
+// The largest of f(i) over i in [0, n) with the first i whose f(i) is not finite (n if none),
+// serially or over `threads` threads like parallel_for. Both are exact (a maximum and a minimum
+// do not round), so the result does not depend on the thread count.
+struct MaxResult {
+  double max = 0.0;  // of the finite values, and of 0
+  int first_non_finite = 0;
+};
+template <class F>
+MaxResult parallel_max(int n, int threads, int min_parallel, F&& f) {
+  double worst = 0.0;
+  int bad = n;
+  if (threads <= 1 || n < min_parallel) {
+    for (int i = 0; i < n; ++i) {
+      const double d = f(i);
+      if (!std::isfinite(d)) {
+        bad = i;
+        break;
+      }
+      worst = std::max(worst, d);
+    }
+    return {worst, bad};
+  }
+#pragma omp parallel for schedule(static) num_threads(threads) reduction(max : worst) reduction(min : bad)
+  for (int i = 0; i < n; ++i) {
+    const double d = f(i);
+    if (!std::isfinite(d)) {
+      bad = std::min(bad, i);
+    } else {
+      worst = std::max(worst, d);
+    }
+  }
+  return {worst, bad};
 }
 
 }  // namespace rubble::detail

@@ -356,7 +356,7 @@ template <class Mode>
 void World<Mode>::kick(double h) {
   const int n = static_cast<int>(position_.size());
   const Vec g = gravity_;
-  parallel_for(n, params_.threads, params_.parallel_min_items, [&](int i) {
+  parallel_for(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int i) {
     velocity_[i] += h * (force_[i] * inv_mass_[i] + g * gravity_scale_[i]);
     Mode::kick_rotation(angular_velocity_[i], torque_[i], inv_inertia_[i], orientation_[i], h);
   });
@@ -422,18 +422,19 @@ void World<Mode>::place_all() {
 template <class Mode>
 bool World<Mode>::needs_rebuild() const {
   const double limit = 0.5 * skin_;
-  const std::size_t n = position_.size();
-  double worst = 0.0;
-  for (std::size_t i = 0; i < n; ++i) {
-    const double d = Mode::displacement(position_[i], orientation_[i], ref_position_[i],
-                                        ref_orientation_[i], radius_[i]);
-    worst = std::max(worst, d);
-    if (!std::isfinite(d)) {  // also the engine's check for a blown-up state
-      throw Error(ErrorCode::numerical_blowup,
-                  fmt::format("particle {} has a non-finite position at t = {:.9g} s (step {})", i, time_,
-                              counters_.steps));
-    }
+  const int n = static_cast<int>(position_.size());
+  // Parallel over the particles like the drift that just moved them (their data stays with the
+  // thread that owns them).
+  const detail::MaxResult moved =
+      detail::parallel_max(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int i) {
+        return Mode::displacement(position_[i], orientation_[i], ref_position_[i], ref_orientation_[i], radius_[i]);
+      });
+  if (moved.first_non_finite < n) {  // also the engine's check for a blown-up state
+    throw Error(ErrorCode::numerical_blowup,
+                fmt::format("particle {} has a non-finite position at t = {:.9g} s (step {})",
+                            moved.first_non_finite, time_, counters_.steps));
   }
+  const double worst = moved.max;
   if (rebuild_requested_ || worst > limit) return true;
   for (std::size_t k = 0; k < boundaries_.size(); ++k) {
     const Boundary<Mode>& b = boundaries_[k];
@@ -489,6 +490,7 @@ void World<Mode>::rebuild_neighbours() {
     if (k < pairs_.size() && pairs_[k].key() == key) p = pairs_[k];
   }
   pairs_.swap(pairs_scratch_);
+  pair_index_stale_ = true;
 
   for (std::size_t i = 0; i < n; ++i) {
     ref_position_[i] = position_[i];
@@ -570,7 +572,108 @@ void World<Mode>::compute_contacts(double dt) {
 }
 
 template <class Mode>
+void World<Mode>::index_pairs() {
+  const std::size_t n = position_.size();
+  pair_start_.assign(n + 1, 0);
+  for (const ContactPair<Mode>& p : pairs_) {
+    ++pair_start_[p.i + 1];
+    if (!p.with_boundary()) ++pair_start_[p.j + 1];
+  }
+  for (std::size_t i = 0; i < n; ++i) pair_start_[i + 1] += pair_start_[i];
+  pair_list_.resize(pair_start_[n]);
+  pair_fill_.assign(pair_start_.begin(), pair_start_.end() - 1);
+  boundary_pairs_.clear();
+  for (std::uint32_t k = 0; k < pairs_.size(); ++k) {
+    const ContactPair<Mode>& p = pairs_[k];
+    pair_list_[pair_fill_[p.i]++] = k;
+    if (p.with_boundary()) {
+      boundary_pairs_.push_back(k);
+    } else {
+      pair_list_[pair_fill_[p.j]++] = k;
+    }
+  }
+  pair_summary_.resize(n);
+  check_skip_.resize(n);
+  pair_index_stale_ = false;
+}
+
+template <class Mode>
 void World<Mode>::accumulate_forces() {
+  const int n = static_cast<int>(position_.size());
+  const double c = params_.global_damping;
+  if (params_.threads <= 1 || n < std::max(1, params_.parallel_min_items / 8)) {
+    accumulate_forces_serial();
+    return;
+  }
+  ensure_pair_index();
+  // Each particle sums its own pairs in pair order: the same additions, in the same order, as
+  // one pass over the pair list (force_[p.i] -= f, force_[p.j] += f), on any number of threads.
+  parallel_for(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
+    const auto i = static_cast<std::uint32_t>(ii);
+    Vec f_sum = Mode::zero();
+    typename Mode::Torque t_sum = Mode::no_torque();
+    PairSummary s{0.0, -1, 0};
+    for (std::uint32_t q = pair_start_[i]; q < pair_start_[i + 1]; ++q) {
+      const std::uint32_t k = pair_list_[q];
+      const ContactPair<Mode>& p = pairs_[k];
+      if (!p.active) continue;
+      const Vec& f = p.force;
+      if (p.i == i) {
+        f_sum -= f;
+        t_sum -= Mode::moment(p.point - position_[i], f);
+        ++s.active;
+        // The deepest contact (the first in pair order of the largest depth), as body i.
+        if (const double d = p.volume / p.contact_area; !(d <= s.depth)) {
+          s.depth = d;
+          s.deepest = static_cast<int>(k);
+        }
+      } else {
+        f_sum += f;
+        t_sum += Mode::moment(p.point - position_[i], f);
+      }
+    }
+    if (c > 0.0) {
+      f_sum -= (c * mass_[i]) * velocity_[i];
+      t_sum -= Mode::damping_torque(c, inertia_[i], orientation_[i], angular_velocity_[i]);
+    }
+    force_[i] = f_sum;
+    torque_[i] = t_sum;
+    pair_summary_[i] = s;
+  });
+  for (Boundary<Mode>& b : boundaries_) {
+    b.contact_force = Mode::zero();
+    b.contact_torque = Mode::no_torque();
+    b.contacts = 0;
+  }
+  for (const std::uint32_t k : boundary_pairs_) {  // in pair order
+    const ContactPair<Mode>& p = pairs_[k];
+    if (!p.active) continue;
+    Boundary<Mode>& b = boundaries_[p.boundary()];
+    b.contact_force += p.force;
+    b.contact_torque += Mode::moment(p.point - b.position, p.force);
+    ++b.contacts;
+  }
+  // Particles in index order are the pairs in pair order (sorted by i, then j).
+  double depth = 0.0;
+  int active = 0;
+  deepest_pair_ = -1;
+  for (int i = 0; i < n; ++i) {
+    const PairSummary& s = pair_summary_[static_cast<std::size_t>(i)];
+    active += s.active;
+    if (s.deepest >= 0 && !(s.depth <= depth)) {
+      depth = s.depth;
+      deepest_pair_ = s.deepest;
+    }
+  }
+  max_depth_ = depth;
+  active_contacts_ = active;
+}
+
+// One pass over the pair list in pair order: on one thread the same sums as the per-particle
+// gather above (bit for bit: each particle sees the same additions in the same order), and
+// faster there, since it reads the pairs once and in order.
+template <class Mode>
+void World<Mode>::accumulate_forces_serial() {
   const std::size_t n = position_.size();
   std::fill(force_.begin(), force_.end(), Mode::zero());
   std::fill(torque_.begin(), torque_.end(), Mode::no_torque());
@@ -579,7 +682,6 @@ void World<Mode>::accumulate_forces() {
     b.contact_torque = Mode::no_torque();
     b.contacts = 0;
   }
-  // Fixed order: the sorted pair list.
   double depth = 0.0;
   int active = 0;
   deepest_pair_ = -1;
@@ -633,10 +735,17 @@ std::string World<Mode>::describe_deepest_contact() const {
 
 template <class Mode>
 double World<Mode>::kinetic_energy() const {
+  // Each particle's energy on the thread that owns its data (a scene asks for this after every
+  // step; one thread reading every velocity would pull them all to its core), then the sum in
+  // index order: the same terms added in the same order on any number of threads.
+  const int n = static_cast<int>(position_.size());
+  energy_scratch_.resize(position_.size());
+  parallel_for(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int i) {
+    energy_scratch_[i] = 0.5 * mass_[i] * velocity_[i].squaredNorm() +
+                         Mode::rotational_energy(inertia_[i], orientation_[i], angular_velocity_[i]);
+  });
   double e = 0.0;
-  for (std::size_t i = 0; i < position_.size(); ++i) {
-    e += 0.5 * mass_[i] * velocity_[i].squaredNorm() + Mode::rotational_energy(inertia_[i], orientation_[i], angular_velocity_[i]);
-  }
+  for (const double x : energy_scratch_) e += x;
   return e;
 }
 
@@ -685,7 +794,8 @@ std::size_t World<Mode>::memory_bytes() const {
          bytes_of(inv_inertia_) + bytes_of(thickness_) + bytes_of(length_scale_) + bytes_of(radius_) + bytes_of(longest_edge_) +
          bytes_of(body_shape_) + bytes_of(world_shape_) + bytes_of(box_) + bytes_of(ref_position_) +
          bytes_of(ref_orientation_) + bytes_of(id_) + bytes_of(generation_) + bytes_of(pairs_) +
-         bytes_of(pairs_scratch_) + grid_.memory_bytes();
+         bytes_of(pairs_scratch_) + bytes_of(pair_start_) + bytes_of(pair_list_) + bytes_of(pair_fill_) +
+         bytes_of(boundary_pairs_) + bytes_of(pair_summary_) + bytes_of(check_skip_) + grid_.memory_bytes();
 }
 
 template class World<PrismMode>;

@@ -35,23 +35,7 @@ void World<Mode>::breakage_pass() {
   ++breakage_counters_.passes;
   detail::Lap lap;
   const std::size_t n = position_.size();
-  // Incidence lists of active contacts, in pair order.
-  incidence_start_.assign(n + 1, 0);
-  for (const ContactPair<Mode>& p : pairs_) {
-    if (!p.active) continue;
-    ++incidence_start_[p.i + 1];
-    if (!p.with_boundary()) ++incidence_start_[p.j + 1];
-  }
-  for (std::size_t i = 0; i < n; ++i) incidence_start_[i + 1] += incidence_start_[i];
-  incidence_.resize(incidence_start_[n]);
-  incidence_fill_.assign(incidence_start_.begin(), incidence_start_.end() - 1);
-  for (std::uint32_t k = 0; k < pairs_.size(); ++k) {
-    const ContactPair<Mode>& p = pairs_[k];
-    if (!p.active) continue;
-    incidence_[incidence_fill_[p.i]++] = k;
-    if (!p.with_boundary()) incidence_[incidence_fill_[p.j]++] = k;
-  }
-
+  ensure_pair_index();  // (the force sum of this step built it)
   const double min_dt = params_.time_step / params_.time_step_safety;
   const bool refuse_small = fragment_time_step_ == FragmentTimeStep::refuse;
   struct Failure {
@@ -62,17 +46,6 @@ void World<Mode>::breakage_pass() {
   };
   std::vector<Failure> failures;
   std::mutex failures_mutex;
-  // Counted serially from the incidence lists: particles with too few contacts, at the
-  // generation limit, and the rest (checked: by the force bound or the full search).
-  std::uint64_t few = 0, gen = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (incidence_start_[i + 1] - incidence_start_[i] < 2) {
-      ++few;
-    } else if (generation_[i] >= breakage_.generation_limit) {
-      ++gen;
-    }
-  }
-  const std::uint64_t checks = n - few - gen;
   // Touched only by the particles that reach the full search (and only when non-zero), so that
   // the common case takes no locked instruction.
   std::atomic<std::uint64_t> candidates{0}, refused{0}, refused_dt{0}, slivers{0};
@@ -80,15 +53,27 @@ void World<Mode>::breakage_pass() {
   // The search is the expensive part of breakage: parallel from fewer particles than the rest.
   parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
     const auto i = static_cast<std::uint32_t>(ii);
-    const std::uint32_t begin = incidence_start_[i], end = incidence_start_[i + 1];
-    if (end - begin < 2 || generation_[i] >= breakage_.generation_limit) return;  // (counted above)
+    // The particle's active contacts, in pair order, from its part of the pair index.
+    const std::uint32_t begin = pair_start_[i], end = pair_start_[i + 1];
+    int contacts = 0;
+    for (std::uint32_t q = begin; q < end && contacts < 2; ++q) contacts += pairs_[pair_list_[q]].active ? 1 : 0;
+    if (contacts < 2) {
+      check_skip_[i] = 1;
+      return;
+    }
+    if (generation_[i] >= breakage_.generation_limit) {
+      check_skip_[i] = 2;
+      return;
+    }
+    check_skip_[i] = 0;
     // The force bound first, straight from the pair records: most particles of a bed carry
     // far too little to fail on any line, and are done with here.
     {
       double sum = 0.0;
       Vec resultant = Mode::zero();
-      for (std::uint32_t k = begin; k < end; ++k) {
-        const ContactPair<Mode>& p = pairs_[incidence_[k]];
+      for (std::uint32_t q = begin; q < end; ++q) {
+        const ContactPair<Mode>& p = pairs_[pair_list_[q]];
+        if (!p.active) continue;
         sum += p.force.norm();
         resultant += p.i == i ? Vec(-p.force) : p.force;
       }
@@ -98,10 +83,12 @@ void World<Mode>::breakage_pass() {
     }
     thread_local std::vector<typename Mode::Load> loads;
     loads.clear();
-    for (std::uint32_t k = begin; k < end; ++k) {
-      const ContactPair<Mode>& p = pairs_[incidence_[k]];
+    for (std::uint32_t q = begin; q < end; ++q) {
+      const std::uint32_t k = pair_list_[q];
+      const ContactPair<Mode>& p = pairs_[k];
+      if (!p.active) continue;
       // The pair stores the force on j; particle i of the pair feels the opposite.
-      loads.push_back({p.point, p.i == i ? Vec(-p.force) : p.force, static_cast<int>(incidence_[k])});
+      loads.push_back({p.point, p.i == i ? Vec(-p.force) : p.force, static_cast<int>(k)});
     }
     std::uint64_t dt_refusals = 0;
     const double t = thickness_[i];
@@ -140,6 +127,14 @@ void World<Mode>::breakage_pass() {
   });
   std::sort(failures.begin(), failures.end(),
             [](const Failure& x, const Failure& y) { return x.particle < y.particle; });
+  // Particles with too few contacts, at the generation limit, and the rest (checked: by the
+  // force bound or the full search).
+  std::uint64_t few = 0, gen = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    few += check_skip_[i] == 1;
+    gen += check_skip_[i] == 2;
+  }
+  const std::uint64_t checks = n - few - gen;
   breakage_counters_.particle_checks += checks;
   breakage_counters_.candidates += candidates.load();
   breakage_counters_.skipped_few_contacts += few;
@@ -244,6 +239,7 @@ bool World<Mode>::apply_split(std::uint32_t i, const Shape& keep, const Shape& a
   }
   std::sort(pairs_.begin(), pairs_.end(),
             [](const ContactPair<Mode>& x, const ContactPair<Mode>& y) { return x.key() < y.key(); });
+  pair_index_stale_ = true;
   rebuild_requested_ = true;
   return true;
 }

@@ -356,6 +356,7 @@ void World<Mode>::load_state(const StateArchive& a) {
     p.contact_area = area[k];
     p.normal_force = normal_force[k];
   }
+  pair_index_stale_ = true;
   // Events.
   const auto et = a.rows<double>("world.event.time");
   const std::size_t ne = et.size();

@@ -38,6 +38,7 @@
 #include <memory>
 #include <optional>
 #include <sstream>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -86,6 +87,7 @@ struct Options {
   std::uint64_t seed = 20240601;
   int scale_threads = 1;
   double max_seconds = 30.0;  // wall-clock cap of one case's timed steps
+  std::string state;          // threads_state: a shear run's checkpoint
 };
 
 struct Result {
@@ -458,6 +460,45 @@ Result run_scale(const std::string& name, int target, const Options& opt) {
 // step side by side in alternating chunks (so that the host's load, which on this shared machine
 // changes the second core's speed from minute to minute, hits both alike), one on 1 thread and
 // one on 2. Reported: the speed-up, and whether the copies stayed bit-identical.
+// Steps copies of `start` on one thread and on two in alternating chunks (`scene_energy`: and
+// asks for the kinetic energy after every step, as the shear box's scene does).
+void compare_threads(const std::string& name, const PrismWorld& start, std::uint64_t chunk, bool scene_energy) {
+  PrismWorld serial = start;
+  PrismWorld parallel = start;
+  serial.set_threads(1);
+  parallel.set_threads(2);
+  const int chunks = 10;
+  double t1 = 0.0, t2 = 0.0, e1 = 0.0, e2 = 0.0;
+  auto advance = [&](PrismWorld& w, double& energy) {
+    for (std::uint64_t s = 0; s < chunk; ++s) {
+      w.step();
+      if (scene_energy) energy += w.kinetic_energy();
+    }
+  };
+  for (int k = 0; k < chunks; ++k) {
+    auto c0 = Clock::now();
+    advance(serial, e1);
+    t1 += seconds_since(c0);
+    c0 = Clock::now();
+    advance(parallel, e2);
+    t2 += seconds_since(c0);
+  }
+  const double ps = static_cast<double>(start.particle_count()) * static_cast<double>(chunk) * chunks;
+  const bool identical = serial.state_hash() == parallel.state_hash() && e1 == e2;
+  fmt::print("bench case={} particles={} speedup_2_over_1={:.3f} ns_per_particle_step_t1={:.1f} "
+             "ns_per_particle_step_t2={:.1f} identical={} splits={}\n",
+             name, start.particle_count(), t1 / t2, 1e9 * t1 / ps, 1e9 * t2 / ps, identical ? 1 : 0,
+             serial.breakage_counters().splits - start.breakage_counters().splits);
+  // Where the second thread is gained or lost: each part of the timed steps, 1 thread / 2 threads.
+  const rubble::StepProfile p1 = serial.profile() - start.profile(), p2 = parallel.profile() - start.profile();
+  auto part = [](double x, double y) { return y > 0.0 ? x / y : 0.0; };
+  fmt::print("bench case={} part_speedup integrate={:.2f} neighbours={:.2f} contacts={:.2f} forces={:.2f} "
+             "breakage_search={:.2f} splits={:.2f} serial_share_t1={:.3f}\n",
+             name, part(p1.integrate, p2.integrate), part(p1.neighbours, p2.neighbours), part(p1.contacts, p2.contacts),
+             part(p1.forces, p2.forces), part(p1.breakage_search, p2.breakage_search), part(p1.splits, p2.splits),
+             (p1.neighbours + p1.forces + p1.splits) / p1.total());
+}
+
 void run_threads(const std::string& name, int target, const Options& opt) {
   Result r;
   r.name = name;
@@ -467,26 +508,36 @@ void run_threads(const std::string& name, int target, const Options& opt) {
   rubble::BreakageParams b;
   b.internal_cohesion = 250e3;
   world->set_breakage(b);
-  PrismWorld serial = *world;
-  PrismWorld parallel = *world;
-  parallel.set_threads(2);
   const std::uint64_t chunk = scaled(std::max<std::uint64_t>(20, 600'000ULL / static_cast<std::uint64_t>(target)),
                                      opt.steps_scale, 10);
-  const int chunks = 10;
-  double t1 = 0.0, t2 = 0.0;
-  for (int k = 0; k < chunks; ++k) {
-    auto c0 = Clock::now();
-    serial.run(chunk);
-    t1 += seconds_since(c0);
-    c0 = Clock::now();
-    parallel.run(chunk);
-    t2 += seconds_since(c0);
-  }
-  const double ps = static_cast<double>(world->particle_count()) * static_cast<double>(chunk) * chunks;
-  fmt::print("bench case={} particles={} speedup_2_over_1={:.3f} ns_per_particle_step_t1={:.1f} "
-             "ns_per_particle_step_t2={:.1f} identical={} splits={}\n",
-             name, world->particle_count(), t1 / t2, 1e9 * t1 / ps, 1e9 * t2 / ps,
-             serial.state_hash() == parallel.state_hash() ? 1 : 0, serial.breakage_counters().splits);
+  compare_threads(name, *world, chunk, false);
+}
+
+// --- threads_state: one thread against two on the world of a shear run's checkpoint -----------
+//
+// The brick beds are built row by row, so that neighbouring blocks have neighbouring indices;
+// a deposited packing is not (its blocks were placed at random), and which thread owns which
+// block's data decides how much of it moves between the cores every step. This case steps the
+// world of a checkpoint (`rubble-sim shear ... --checkpoint F`) with the run's engine and
+// breakage parameters, the scene's kinetic energy asked after every step, and the walls moving
+// on as they were (no scene: a few hundred steps).
+void run_threads_state(const Options& opt) {
+  if (opt.state.empty()) throw std::runtime_error("--case threads_state needs --state FILE (a shear run's checkpoint)");
+  const rubble::ShearCheckpoint ck = rubble::read_checkpoint(opt.state);
+  rubble::EngineParams e = ck.params.engine;
+  e.time_step = ck.state.real("run.nominal_time_step");
+  e.threads = 1;
+  PrismWorld world(e);
+  world.load_state(ck.state);
+  rubble::BreakageParams b = ck.params.breakage;
+  b.check_interval = ck.params.fidelity.breakage_check_interval;
+  b.mesh_spacing = ck.params.fidelity.mesh_spacing;
+  world.set_breakage(b);
+  world.set_fragment_time_step(
+      rubble::parse_fragment_time_step(ck.params.fidelity.fragment_time_step, "fidelity.fragment_time_step"));
+  const std::uint64_t chunk = scaled(std::max<std::uint64_t>(20, 600'000ULL / world.particle_count()), opt.steps_scale, 10);
+  compare_threads(fmt::format("threads_state({}, {})", ck.phase, std::filesystem::path(opt.state).filename().string()),
+                  world, chunk, true);
 }
 
 // --- checkpoint: size and write/read time of a checkpoint at 260, 1 300 and 16 000 blocks -------
@@ -559,10 +610,14 @@ int main(int argc, char** argv) {
   const std::vector<std::string> all = {"bed260_t1", "bed260_t2", "bed260_poly_t1", "breakage_overhead", "scale_250",
                                         "scale_1000", "scale_4000", "scale_16000", "checkpoint", "threads_300",
                                         "threads_700", "threads_1600", "threads_4000"};
+  std::vector<std::string> known = all;
+  known.push_back("threads_state");  // (needs --state: not in the default set)
   std::vector<std::string> cases;
   Options opt;
-  app.add_option("--case", cases, "case to run (repeatable); default: all")
-      ->check(CLI::IsMember(all));
+  app.add_option("--case", cases, "case to run (repeatable); default: all but threads_state")
+      ->check(CLI::IsMember(known));
+  app.add_option("--state", opt.state, "threads_state: the checkpoint of a shear run (rubble-sim shear --checkpoint)")
+      ->check(CLI::ExistingFile);
   app.add_option("--steps-scale", opt.steps_scale, "multiply every step count (e.g. 0.05 for a smoke run)")
       ->check(CLI::PositiveNumber);
   app.add_option("--threads", opt.scale_threads, "worker threads of the scale_* cases")
@@ -574,7 +629,7 @@ int main(int argc, char** argv) {
   if (cases.empty()) cases = all;
   // Run in the canonical order, once each.
   std::vector<std::string> selected;
-  for (const auto& c : all)
+  for (const auto& c : known)
     if (std::find(cases.begin(), cases.end(), c) != cases.end()) selected.push_back(c);
 
   const long rss_start = proc_status_kib("VmRSS");
@@ -593,6 +648,9 @@ int main(int argc, char** argv) {
       }
       if (name == "bed260_t1") {
         r = run_bed260(name, 1, opt);
+      } else if (name == "threads_state") {
+        run_threads_state(opt);
+        continue;
       } else if (name.rfind("threads_", 0) == 0) {
         run_threads(name, std::stoi(name.substr(8)), opt);
         continue;

@@ -54,6 +54,58 @@ TEST(World, BitIdenticalForAnyThreadCountAndRepeatedRuns) {
   EXPECT_NE(one.first, one.second);
 }
 
+// The force sum runs per particle (each particle gathers its own pairs, in parallel): it must
+// give, bit for bit, what one pass over the pair list in pair order gives, on one thread and on
+// several, with the deepest contact and the boundaries' sums alike.
+TEST(World, PerParticleForceSumsEqualTheSumOverThePairListInPairOrder) {
+  for (int threads : {1, 2, 3}) {
+    EngineParams p;
+    p.threads = threads;
+    p.parallel_min_items = 1;
+    PrismWorld w(p);
+    add_open_box(w, 0.5, 0.8);
+    // A pressed stack: 15 x 10 blocks of 30 x 20 mm at a pitch 0.4 mm short of their size, so
+    // that every inner block touches up to eight others (sums of many terms, whose order shows
+    // in the last bits), at random velocities.
+    Rng rng(77);
+    for (int r = 0; r < 10; ++r)
+      for (int c = 0; c < 15; ++c) {
+        const double x = 0.01 + 0.0296 * c, y = 0.0002 + 0.0196 * r;
+        w.add_particle(box(x, y, x + 0.03, y + 0.02), 0.04);
+      }
+    for (std::uint32_t i = 0; i < w.particle_count(); ++i)
+      w.set_particle_velocity(i, Vec2(rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1)), rng.uniform(-2, 2));
+    w.run(200);
+    ASSERT_GT(w.active_contacts(), 300);
+    std::vector<Vec2> f(w.particle_count(), Vec2::Zero());
+    std::vector<Vec2> fb(w.boundaries().size(), Vec2::Zero());
+    double depth = 0.0;
+    int active = 0;
+    for (const ContactPair<PrismMode>& c : w.pairs()) {
+      if (!c.active) continue;
+      ++active;
+      depth = std::max(depth, c.volume / c.contact_area);
+      f[c.i] -= c.force;
+      if (c.with_boundary()) {
+        fb[c.boundary()] += c.force;
+      } else {
+        f[c.j] += c.force;
+      }
+    }
+    for (std::uint32_t i = 0; i < w.particle_count(); ++i) {
+      ASSERT_EQ(w.forces()[i].x(), f[i].x()) << "particle " << i << ", " << threads << " threads";
+      ASSERT_EQ(w.forces()[i].y(), f[i].y()) << "particle " << i << ", " << threads << " threads";
+    }
+    for (std::size_t b = 0; b < fb.size(); ++b) {
+      EXPECT_EQ(w.boundaries()[b].contact_force.x(), fb[b].x()) << "boundary " << b;
+      EXPECT_EQ(w.boundaries()[b].contact_force.y(), fb[b].y()) << "boundary " << b;
+    }
+    EXPECT_EQ(w.active_contacts(), active);
+    EXPECT_EQ(w.max_overlap_depth(), depth);
+    EXPECT_GT(depth, 0.0);
+  }
+}
+
 TEST(World, RefusesATimeStepAboveTheSafetyFraction) {
   EngineParams p;
   PrismWorld probe(p);

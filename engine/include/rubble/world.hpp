@@ -256,6 +256,12 @@ class World {
   // dt: the step over which the tangential springs are incremented (0: forces only).
   void compute_contacts(double dt);
   void accumulate_forces();
+  void accumulate_forces_serial();  // (one thread: the same sums, in one pass over the pairs)
+  // The pair index below, rebuilt when the pair list changed (neighbour rebuild, split, restore).
+  void index_pairs();
+  void ensure_pair_index() {
+    if (pair_index_stale_ || pair_start_.size() != position_.size() + 1) index_pairs();
+  }
   void kick(double half_dt);
   void drift(double dt);
   std::uint32_t add_boundary(Boundary<Mode> b, const Shape& world_shape);
@@ -312,8 +318,23 @@ class World {
   FragmentTimeStep fragment_time_step_ = FragmentTimeStep::adaptive;
   std::vector<BreakageEvent<Mode>> events_;
   double shear_displacement_ = 0.0;
-  // Per-particle incidence of active contacts (pair indices, in pair order), for the check.
-  std::vector<std::uint32_t> incidence_start_, incidence_, incidence_fill_;
+  // Per-particle index of the pair list: the pairs of particle i (as i or as j, active or not) are
+  // pair_list_[pair_start_[i] .. pair_start_[i + 1]), in pair order, so that each particle sums
+  // its own forces in the order of the serial sum over the pairs (bit for bit, on any number of
+  // threads) and the breakage check finds its contacts; the pairs with a boundary, in pair order.
+  std::vector<std::uint32_t> pair_start_, pair_list_, pair_fill_, boundary_pairs_;
+  bool pair_index_stale_ = true;
+  // Per particle, from the force sum: its deepest pair as body i (depth, pair) and its active
+  // pairs as body i; merged in particle order (= pair order) into the world's.
+  struct PairSummary {
+    double depth;
+    int deepest;
+    int active;
+  };
+  std::vector<PairSummary> pair_summary_;
+  mutable std::vector<double> energy_scratch_;  // kinetic_energy(): one term per particle
+  // Per particle, from the breakage check: 0 checked, 1 too few contacts, 2 generation limit.
+  std::vector<unsigned char> check_skip_;
   std::vector<double> longest_edge_;  // w of each particle, m (cold: breakage only)
 };
 
