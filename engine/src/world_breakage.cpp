@@ -4,6 +4,8 @@
 // explicit instantiations at the end list the modes.
 #include <algorithm>
 #include <atomic>
+#include <cmath>
+#include <limits>
 #include <mutex>
 #include <vector>
 
@@ -50,6 +52,10 @@ void World<Mode>::breakage_pass() {
   // the common case takes no locked instruction.
   std::atomic<std::uint64_t> candidates{0}, refused{0}, refused_dt{0}, slivers{0};
   constexpr auto relaxed = std::memory_order_relaxed;
+  // sqrt(1 + mu^2) / c of longest_failing_line, raised by 1e-6 (its own rounding is ~1e-15).
+  const double mu = breakage_.internal_friction, coh = breakage_.internal_cohesion;
+  const double loose_factor = coh > 0.0 ? (1.0 + 1e-6) * std::sqrt(1.0 + mu * mu) / coh
+                                        : std::numeric_limits<double>::infinity();
   // The search is the expensive part of breakage: parallel from fewer particles than the rest.
   parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
     const auto i = static_cast<std::uint32_t>(ii);
@@ -67,7 +73,21 @@ void World<Mode>::breakage_pass() {
     }
     check_skip_[i] = 0;
     // The force bound first, straight from the pair records: most particles of a bed carry
-    // far too little to fail on any line, and are done with here.
+    // far too little to fail on any line, and are done with here. First without a square root:
+    // |f| <= |f_x| + |f_y| (+ |f_z|), so this bound is at least the exact one below (widened
+    // against rounding by loose_factor) and proves what it would, for additions only.
+    const double min_line = breakage_.min_line_fraction * longest_edge_[i];
+    {
+      double sum1 = 0.0;
+      Vec resultant = Mode::zero();
+      for (std::uint32_t q = begin; q < end; ++q) {
+        const ContactPair<Mode>& p = pairs_[pair_list_[q]];
+        if (!p.active) continue;
+        sum1 += p.force.template lpNorm<1>();
+        resultant += p.i == i ? Vec(-p.force) : p.force;
+      }
+      if (0.5 * (sum1 + resultant.template lpNorm<1>()) * loose_factor < min_line * thickness_[i]) return;
+    }
     {
       double sum = 0.0;
       Vec resultant = Mode::zero();
@@ -77,9 +97,7 @@ void World<Mode>::breakage_pass() {
         sum += p.force.norm();
         resultant += p.i == i ? Vec(-p.force) : p.force;
       }
-      if (longest_failing_line(sum, resultant.norm(), thickness_[i], breakage_) <
-          breakage_.min_line_fraction * longest_edge_[i])
-        return;
+      if (longest_failing_line(sum, resultant.norm(), thickness_[i], breakage_) < min_line) return;
     }
     thread_local std::vector<typename Mode::Load> loads;
     loads.clear();
