@@ -20,12 +20,6 @@
 namespace rubble::client {
 namespace {
 
-std::string beside_executable(const std::string& name) {
-  std::error_code ec;
-  const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
-  return ec ? std::string() : (self.parent_path() / name).string();
-}
-
 std::string hours(double core_seconds) { return fmt::format("{:.4g}", core_seconds / 3600.0); }
 
 std::string steps(double n) { return fmt::format("{:.3g}", n); }
@@ -34,8 +28,8 @@ std::string steps(double n) { return fmt::format("{:.3g}", n); }
 
 CostCalibration load_calibration(const std::string& path) {
   if (!path.empty()) return read_calibration(path);  // asked for: it must be there
-  const std::string beside = beside_executable("cost-calibration.json");
-  if (!beside.empty() && std::filesystem::exists(beside)) return read_calibration(beside);
+  const std::string beside = default_calibration_path();
+  if (std::filesystem::exists(beside)) return read_calibration(beside);
   return builtin_calibration();
 }
 

@@ -501,20 +501,12 @@ int run_settle(int blocks, const std::string& size, std::uint64_t seed, int thre
 
 }  // namespace
 
-// The path beside this executable (the build directory), where the client looks for the
-// cost calibration (rubble/cost_model.hpp).
-std::string beside_executable(const std::string& name) {
-  std::error_code ec;
-  const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
-  return ec ? name : (self.parent_path() / name).string();
-}
-
 // rubble-sim calibrate: this machine's rates for the cost model, measured on the study's box
 // (L = 0.6 m, P = 5.75 kPa, paper preset, one thread) for each class: block size x breakage
 // (c = 250 kPa and c = infinity), from a packing of seed 1 and a shear segment of δ = 0 .. SEGMENT.
 int cmd_calibrate(const std::string& out_arg, double segment) {
   require_range("--segment", segment, "m", 0.002, 0.4);
-  const std::string out = out_arg.empty() ? beside_executable("cost-calibration.json") : out_arg;
+  const std::string out = out_arg.empty() ? default_calibration_path() : out_arg;
   CostCalibration cal = builtin_calibration();  // keeps the polyhedron factor (stop 23's benchmark)
   cal.classes.clear();
   cal.host = host_name();

@@ -219,4 +219,11 @@ CostCalibration builtin_calibration() {
   return c;
 }
 
+std::string default_calibration_path() {
+  constexpr const char* kName = "cost-calibration.json";
+  std::error_code ec;
+  const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
+  return ec ? std::string(kName) : (self.parent_path() / kName).string();
+}
+
 }  // namespace rubble

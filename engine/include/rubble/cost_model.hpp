@@ -96,5 +96,9 @@ void write_calibration(const std::string& path, const CostCalibration& c);  // a
 // The calibration measured on the development machine (engine/presets/cost-calibration.json,
 // compiled in), for a build that has none of its own yet.
 CostCalibration builtin_calibration();
+// Where this machine's calibration lives: beside the running executable (the build directory,
+// where `rubble-sim calibrate` writes it and `rubble` looks for it), or "cost-calibration.json"
+// in the working directory if the executable's path cannot be read.
+std::string default_calibration_path();
 
 }  // namespace rubble
