@@ -1,5 +1,5 @@
 #pragma once
-// Inside the engine: the one parallel loop of a step (world.cpp, world_breakage.cpp).
+// Inside the engine: the parallel loops of a step (world.cpp, world_breakage.cpp).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -30,9 +30,9 @@ void parallel_for(int n, int threads, int min_parallel, F&& f) {
     for (int i = 0; i < n; ++i) f(i);
     return;
   }
-  // Chunks of 64 items handed out on demand: the costs of the items of one loop differ (pairs
-  // that touch or not, particles near or far from failing) and, in index order, cluster in
-  // space, so that halves of equal length are not halves of equal work.
+  // Static: a thread gets the same items in every loop of every step, so the data it writes
+  // stays in its core's cache (handing chunks out on demand measured no better here, and moves
+  // the data between the cores; docs/performance.md, "Threads").
 #pragma omp parallel for schedule(static) num_threads(threads)
   for (int i = 0; i < n; ++i) f(i);
 }
