@@ -10,6 +10,7 @@
 #include <fmt/format.h>
 
 #include "rubble/error.hpp"
+#include "rubble/spatial_order.hpp"
 
 namespace rubble {
 
@@ -600,6 +601,26 @@ Rest bring_to_rest(const PackingParams& params, std::vector<PackedParticle>& par
   return rest;
 }
 
+// The particles renumbered along a Hilbert curve through their centres on the box plane (the
+// mean of the outline's corners). The engine's threads own contiguous ranges of the particle
+// index, so in this order each thread owns one region of the bed and few contacts join
+// particles of two threads; deposition numbers the blocks in the random order they were
+// placed. Applied to the deposited bed (vibration and the releases run in it) and to the
+// stored packing, so that a run's particle k is the packing's particle k.
+std::vector<PackedParticle> in_spatial_order(std::vector<PackedParticle> particles) {
+  std::vector<Vec2> centres;
+  centres.reserve(particles.size());
+  for (const PackedParticle& p : particles) {
+    Vec2 c = Vec2::Zero();
+    for (const Vec2& v : p.vertices) c += v;
+    centres.push_back(c / static_cast<double>(std::max<std::size_t>(1, p.vertices.size())));
+  }
+  std::vector<PackedParticle> out;
+  out.reserve(particles.size());
+  for (std::size_t k : spatial_order(centres)) out.push_back(std::move(particles[k]));
+  return out;
+}
+
 }  // namespace
 
 namespace {
@@ -613,11 +634,12 @@ Packing prepare(const PackingParams& params, const ProgressCallback& progress) {
   const auto [L, H, t, B, bin] = box_of(params);
   Work work;
 
-  std::vector<PackedParticle> particles = deposit<W>(params, n, progress, result, work);
+  std::vector<PackedParticle> particles = in_spatial_order(deposit<W>(params, n, progress, result, work));
   particles = vibrate<W>(params, std::move(particles), progress, result, work);
   // 3. Fill mode: the excess is struck off the top, so that the surface lies at H.
   if (params.fills_to_height()) result.blocks_removed = strike_off(particles, H, L, t, B, bin);
   const Rest rest = bring_to_rest<W>(params, particles, progress, result, work);
+  particles = in_spatial_order(std::move(particles));
 
   std::vector<PackedSolid> solids;
   for (const PackedParticle& p : particles) solids.push_back(packed_solid(p, t));

@@ -1,7 +1,10 @@
 // Geometry of prism mode: mass properties against independent formulas, validity checks,
 // clipping, and the exact overlap of two polygons (area, centroid, chord, normal) against hand
 // values, finite differences and rigid-motion invariance.
+#include <algorithm>
+#include <array>
 #include <cmath>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -13,6 +16,7 @@
 #include "rubble/overlap.hpp"
 #include "rubble/polygon.hpp"
 #include "rubble/rng.hpp"
+#include "rubble/spatial_order.hpp"
 
 using namespace rubble;
 using rubble::testing::box;
@@ -196,4 +200,57 @@ TEST(Overlap, InvariantUnderRigidMotionAndSwap) {
     EXPECT_NEAR(area(overlap_polygon(a, b)), g.area, 1e-12 * g.area + 1e-18);
   }
   EXPECT_GT(checked, 50);
+}
+
+// ---- spatial order (rubble/spatial_order.hpp) ----------------------------------------------
+
+TEST(SpatialOrder, HilbertIndexIsABijectionWhoseStepsJoinCellsThatShareASide) {
+  for (int bits : {1, 2, 3, 5}) {
+    const std::uint32_t n = 1u << bits;
+    std::vector<std::array<std::uint32_t, 2>> cell_at(std::size_t{n} * n, {n, n});
+    for (std::uint32_t x = 0; x < n; ++x)
+      for (std::uint32_t y = 0; y < n; ++y) {
+        const std::uint64_t d = hilbert_index(x, y, bits);
+        ASSERT_LT(d, std::uint64_t{n} * n) << "bits " << bits;
+        ASSERT_EQ(cell_at[d][0], n) << "two cells at distance " << d << ", bits " << bits;
+        cell_at[d] = {x, y};
+      }
+    for (std::size_t d = 1; d < cell_at.size(); ++d) {
+      const int dx = std::abs(static_cast<int>(cell_at[d][0]) - static_cast<int>(cell_at[d - 1][0]));
+      const int dy = std::abs(static_cast<int>(cell_at[d][1]) - static_cast<int>(cell_at[d - 1][1]));
+      EXPECT_EQ(dx + dy, 1) << "step " << d << " of the curve of order " << bits;  // a Z-order would jump
+    }
+    EXPECT_EQ(hilbert_index(0, 0, bits), 0u);
+  }
+}
+
+TEST(SpatialOrder, ShuffledGridComesBackAsAPathOfNeighbours) {
+  // A 16 x 16 lattice of spacing 0.1 m, shuffled: in spatial order every point is a lattice
+  // neighbour of the one before, and the first and second halves of the order are each one
+  // compact region (no point of one half is surrounded by the other).
+  std::vector<Vec2> pts;
+  for (int i = 0; i < 16; ++i)
+    for (int j = 0; j < 16; ++j) pts.emplace_back(0.1 * i + 0.3, 0.1 * j - 0.7);
+  Rng rng(4);
+  for (std::size_t k = pts.size() - 1; k > 0; --k)
+    std::swap(pts[k], pts[static_cast<std::size_t>(rng.uniform(0.0, static_cast<double>(k + 1))) % (k + 1)]);
+  const std::vector<std::size_t> order = spatial_order(pts);
+  ASSERT_EQ(order.size(), pts.size());
+  std::vector<std::size_t> sorted = order;
+  std::sort(sorted.begin(), sorted.end());
+  for (std::size_t k = 0; k < sorted.size(); ++k) ASSERT_EQ(sorted[k], k);  // a permutation
+  for (std::size_t k = 1; k < order.size(); ++k)
+    EXPECT_NEAR((pts[order[k]] - pts[order[k - 1]]).norm(), 0.1, 1e-9) << "step " << k;
+  // Lattice edges between the halves: a straight cut of 16 x 16 has 16; a random split ~240.
+  int crossing = 0;
+  std::vector<int> half(pts.size());
+  for (std::size_t k = 0; k < order.size(); ++k) half[order[k]] = k < order.size() / 2 ? 0 : 1;
+  for (std::size_t a = 0; a < pts.size(); ++a)
+    for (std::size_t b = a + 1; b < pts.size(); ++b)
+      if ((pts[a] - pts[b]).norm() < 0.11 && half[a] != half[b]) ++crossing;
+  EXPECT_EQ(crossing, 16);
+  // Points in one cell (here: all the same) keep their order.
+  const std::vector<Vec2> same(5, Vec2(1.0, 2.0));
+  const std::vector<std::size_t> kept = spatial_order(same);
+  for (std::size_t k = 0; k < kept.size(); ++k) EXPECT_EQ(kept[k], k);
 }

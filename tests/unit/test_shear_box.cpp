@@ -16,6 +16,7 @@
 #include "rubble/h5io.hpp"
 #include "rubble/rng.hpp"
 #include "rubble/shear_box.hpp"
+#include "rubble/spatial_order.hpp"
 #include "expect_error.hpp"
 
 namespace {
@@ -29,9 +30,9 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 // shearing, in the release and consolidation of the large-block bed: the golden run is chosen to
 // break a lot, not to be a study configuration.
 constexpr const char* kGoldenRun =
-    "events 220 (before 191, during 29), particles 76 -> 296, steps 98606, mean S 0x1.ca1985239cbd6p+6, max S "
-    "0x1.0f9229b77585ep+7, tau 0x1.2d37854ce372ap+12, tau_max 0x1.62ca8e6631e96p+12, phi 0x1.e62622933329cp-3, "
-    "phi_c 0x1.878d2753b609cp-3, dilation -0x1.13a369bcfp-9";
+    "events 156 (before 122, during 34), particles 76 -> 232, steps 89280, mean S 0x1.ede547b532626p+6, max S "
+    "0x1.60ccb8d2d5dd9p+7, tau 0x1.44dd8aaaabc3ep+12, tau_max 0x1.cce9680a28b04p+12, phi 0x1.e5c14aa5cb9cp-3, "
+    "phi_c 0x1.8867bb353279cp-3, dilation -0x1.4d5fe4507b1p-9";
 
 PackingParams large_packing(std::uint64_t seed, double porosity = 0.0) {
   PackingParams p;
@@ -244,6 +245,40 @@ TEST_F(ShearBox, SameSeedGivesTheSamePackingOnAnyThreadCountOtherSeedsDiffer) {
   EXPECT_FALSE(same_particles(other, packing()));
   EXPECT_NE(other.porosity, packing().porosity);
   EXPECT_NEAR(other.surface_height, 0.4, 0.04);
+}
+
+// The threads own contiguous ranges of the particle index, so a packing is stored numbered
+// along a space-filling curve: each range of the index is one region of the bed, and few
+// neighbours lie in two ranges. Deposition places the blocks at random, so in the order of
+// placement half of all neighbour pairs would join the two halves of the index.
+TEST_F(ShearBox, APackingIsNumberedInSpatialOrderSoThatIndexRangesAreRegions) {
+  const std::vector<PackedParticle>& ps = packing().particles;
+  std::vector<Vec2> centres;
+  for (const PackedParticle& p : ps) {
+    Vec2 c = Vec2::Zero();
+    for (const Vec2& v : p.vertices) c += v;
+    centres.push_back(c / static_cast<double>(p.vertices.size()));
+  }
+  const std::vector<std::size_t> order = spatial_order(centres);
+  std::size_t out_of_order = 0;
+  for (std::size_t k = 0; k < order.size(); ++k) out_of_order += order[k] != k;
+  EXPECT_EQ(out_of_order, 0u) << "of " << order.size() << " particles";
+  // Neighbours: centres closer than 1.2 block widths. Pairs split by 2 and by 4 equal index ranges.
+  const double reach = 1.2 * packing().params.block.width;
+  const std::size_t n = ps.size();
+  int pairs = 0, split2 = 0, split4 = 0;
+  for (std::size_t i = 0; i < n; ++i)
+    for (std::size_t j = i + 1; j < n; ++j) {
+      if ((centres[i] - centres[j]).norm() >= reach) continue;
+      ++pairs;
+      split2 += (2 * i / n) != (2 * j / n);
+      split4 += (4 * i / n) != (4 * j / n);
+    }
+  ASSERT_GT(pairs, static_cast<int>(n));
+  // At random the fractions would be 1/2 and 3/4 (measured with the order removed: 80 and 129
+  // of 166); in spatial order 20 and 40.
+  EXPECT_LT(split2, pairs / 5) << split2 << " of " << pairs << " neighbour pairs cross the halves";
+  EXPECT_LT(split4, pairs / 3) << split4 << " of " << pairs << " neighbour pairs cross the quarters";
 }
 
 // ---- confinement ---------------------------------------------------------------------------
