@@ -37,9 +37,10 @@ void parallel_for(int n, int threads, int min_parallel, F&& f) {
   for (int i = 0; i < n; ++i) f(i);
 }
 
-// The largest of f(i) over i in [0, n) with the first i whose f(i) is not finite (n if none),
+// The largest finite f(i) over i in [0, n) with the first i whose f(i) is not finite (n if none),
 // serially or over `threads` threads like parallel_for. Both are exact (a maximum and a minimum
-// do not round), so the result does not depend on the thread count.
+// do not round), so the result does not depend on the thread count. f is called for every i
+// (it may do work of its own), also after a value that is not finite.
 struct MaxResult {
   double max = 0.0;  // of the finite values, and of 0
   int first_non_finite = 0;
@@ -52,10 +53,10 @@ MaxResult parallel_max(int n, int threads, int min_parallel, F&& f) {
     for (int i = 0; i < n; ++i) {
       const double d = f(i);
       if (!std::isfinite(d)) {
-        bad = i;
-        break;
+        bad = std::min(bad, i);
+      } else {
+        worst = std::max(worst, d);
       }
-      worst = std::max(worst, d);
     }
     return {worst, bad};
   }

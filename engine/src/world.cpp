@@ -313,8 +313,7 @@ void World<Mode>::step() {
   // next one (adaptive rule): the second half-kick still closes this step with its own Δt.
   const double dt = params_.time_step;
   detail::Lap lap;
-  kick(0.5 * dt);
-  drift(dt);
+  kick_and_drift(0.5 * dt, dt);
   time_ += dt;
   place_all();
   profile_.integrate += lap();
@@ -360,6 +359,11 @@ void World<Mode>::kick(double h) {
     velocity_[i] += h * (force_[i] * inv_mass_[i] + g * gravity_scale_[i]);
     Mode::kick_rotation(angular_velocity_[i], torque_[i], inv_inertia_[i], orientation_[i], h);
   });
+  kick_lids(h);
+}
+
+template <class Mode>
+void World<Mode>::kick_lids(double h) {
   for (Boundary<Mode>& b : boundaries_) {
     if (b.kind != BoundaryKind::lid) continue;
     // Free in y and rotation; the external force is the load N straight down (own weight included).
@@ -369,16 +373,26 @@ void World<Mode>::kick(double h) {
 }
 
 template <class Mode>
-void World<Mode>::drift(double dt) {
+void World<Mode>::kick_and_drift(double h, double dt) {
   const int n = static_cast<int>(position_.size());
-  // Drift and place each particle in one pass over its data (tens of ns per particle: parallel
-  // from an eighth of the items the cheap loops need).
-  parallel_for(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int i) {
-    position_[i] += dt * velocity_[i];
-    Mode::drift_rotation(orientation_[i], angular_velocity_[i], inertia_[i], inv_inertia_[i], dt);
-    Mode::place(body_shape_[i], position_[i], orientation_[i], world_shape_[i]);
-    box_[i] = Mode::bounds(world_shape_[i]);
-  });
+  const Vec g = gravity_;
+  // Kick, drift and place each particle in one pass over its data, and measure how far it moved
+  // since the list was built (tens of ns per particle: parallel from an eighth of the items the
+  // cheap loops need). Per particle the same operations as a kick pass followed by a drift pass.
+  const detail::MaxResult moved =
+      detail::parallel_max(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int i) {
+        velocity_[i] += h * (force_[i] * inv_mass_[i] + g * gravity_scale_[i]);
+        Mode::kick_rotation(angular_velocity_[i], torque_[i], inv_inertia_[i], orientation_[i], h);
+        position_[i] += dt * velocity_[i];
+        Mode::drift_rotation(orientation_[i], angular_velocity_[i], inertia_[i], inv_inertia_[i], dt);
+        Mode::place(body_shape_[i], position_[i], orientation_[i], world_shape_[i]);
+        box_[i] = Mode::bounds(world_shape_[i]);
+        return Mode::displacement(position_[i], orientation_[i], ref_position_[i], ref_orientation_[i], radius_[i]);
+      });
+  moved_max_ = moved.max;
+  moved_first_non_finite_ = moved.first_non_finite;
+  // The lids' half-kick (after the particles', as in kick()), then the boundaries' drift.
+  kick_lids(h);
   const double t_mid = time_ + 0.5 * dt;
   for (Boundary<Mode>& b : boundaries_) {
     if (b.kind == BoundaryKind::driven) {
@@ -403,7 +417,7 @@ void World<Mode>::drift(double dt) {
 template <class Mode>
 void World<Mode>::place_all() {
   const int n = static_cast<int>(position_.size());
-  if (!initialized_) {  // afterwards drift() places the particles as it moves them
+  if (!initialized_) {  // afterwards kick_and_drift() places the particles as it moves them
     for (int i = 0; i < n; ++i) {
       Mode::place(body_shape_[i], position_[i], orientation_[i], world_shape_[i]);
       box_[i] = Mode::bounds(world_shape_[i]);
@@ -422,19 +436,13 @@ void World<Mode>::place_all() {
 template <class Mode>
 bool World<Mode>::needs_rebuild() const {
   const double limit = 0.5 * skin_;
-  const int n = static_cast<int>(position_.size());
-  // Parallel over the particles like the drift that just moved them (their data stays with the
-  // thread that owns them).
-  const detail::MaxResult moved =
-      detail::parallel_max(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int i) {
-        return Mode::displacement(position_[i], orientation_[i], ref_position_[i], ref_orientation_[i], radius_[i]);
-      });
-  if (moved.first_non_finite < n) {  // also the engine's check for a blown-up state
+  // The particles' displacements were measured by kick_and_drift as it moved them.
+  if (moved_first_non_finite_ < static_cast<int>(position_.size())) {  // also the engine's check for a blown-up state
     throw Error(ErrorCode::numerical_blowup,
                 fmt::format("particle {} has a non-finite position at t = {:.9g} s (step {})",
-                            moved.first_non_finite, time_, counters_.steps));
+                            moved_first_non_finite_, time_, counters_.steps));
   }
-  const double worst = moved.max;
+  const double worst = moved_max_;
   if (rebuild_requested_ || worst > limit) return true;
   for (std::size_t k = 0; k < boundaries_.size(); ++k) {
     const Boundary<Mode>& b = boundaries_[k];

@@ -251,6 +251,8 @@ class World {
   void set_particle_shape(std::uint32_t i, const Shape& world_shape, const Vec& velocity,
                           AngularVelocity angular_velocity, double mass, int generation);
   void place_all();
+  // Whether the neighbour list must be rebuilt: a particle moved (kick_and_drift measured it) or
+  // a boundary moved more than half the skin since it was built, or a rebuild was asked for.
   bool needs_rebuild() const;
   void rebuild_neighbours();
   // dt: the step over which the tangential springs are incremented (0: forces only).
@@ -263,7 +265,10 @@ class World {
     if (pair_index_stale_ || pair_start_.size() != position_.size() + 1) index_pairs();
   }
   void kick(double half_dt);
-  void drift(double dt);
+  void kick_lids(double half_dt);
+  // The first half-kick and the drift of a step in one pass over each particle (then the
+  // boundaries'), measuring as it goes how far each particle moved since the last rebuild.
+  void kick_and_drift(double half_dt, double dt);
   std::uint32_t add_boundary(Boundary<Mode> b, const Shape& world_shape);
   Vec boundary_velocity(const Boundary<Mode>& b, double t) const;
 
@@ -308,6 +313,10 @@ class World {
   std::vector<ContactPair<Mode>> pairs_scratch_;
   UniformGrid<Mode::dim> grid_;  // the broad phase (rubble/grid.hpp)
   double skin_ = 0.0;
+  // kick_and_drift's measure for needs_rebuild: the largest displacement since the last rebuild
+  // (m) and the first particle whose displacement is not finite (particle_count() if none).
+  double moved_max_ = 0.0;
+  int moved_first_non_finite_ = 0;
 
   double max_depth_ = 0.0;
   int deepest_pair_ = -1;
