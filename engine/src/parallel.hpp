@@ -45,30 +45,24 @@ struct MaxResult {
   double max = 0.0;  // of the finite values, and of 0
   int first_non_finite = 0;
 };
+// One value of parallel_max into its running maximum and first non-finite index.
+inline void fold_max(double d, int i, double& worst, int& bad) {
+  if (!std::isfinite(d)) {
+    bad = std::min(bad, i);
+  } else {
+    worst = std::max(worst, d);
+  }
+}
 template <class F>
 MaxResult parallel_max(int n, int threads, int min_parallel, F&& f) {
   double worst = 0.0;
   int bad = n;
   if (threads <= 1 || n < min_parallel) {
-    for (int i = 0; i < n; ++i) {
-      const double d = f(i);
-      if (!std::isfinite(d)) {
-        bad = std::min(bad, i);
-      } else {
-        worst = std::max(worst, d);
-      }
-    }
+    for (int i = 0; i < n; ++i) fold_max(f(i), i, worst, bad);
     return {worst, bad};
   }
 #pragma omp parallel for schedule(static) num_threads(threads) reduction(max : worst) reduction(min : bad)
-  for (int i = 0; i < n; ++i) {
-    const double d = f(i);
-    if (!std::isfinite(d)) {
-      bad = std::min(bad, i);
-    } else {
-      worst = std::max(worst, d);
-    }
-  }
+  for (int i = 0; i < n; ++i) fold_max(f(i), i, worst, bad);
   return {worst, bad};
 }
 

@@ -803,7 +803,8 @@ std::size_t World<Mode>::memory_bytes() const {
          bytes_of(body_shape_) + bytes_of(world_shape_) + bytes_of(box_) + bytes_of(ref_position_) +
          bytes_of(ref_orientation_) + bytes_of(id_) + bytes_of(generation_) + bytes_of(pairs_) +
          bytes_of(pairs_scratch_) + bytes_of(pair_start_) + bytes_of(pair_list_) + bytes_of(pair_fill_) +
-         bytes_of(boundary_pairs_) + bytes_of(pair_summary_) + bytes_of(check_skip_) + grid_.memory_bytes();
+         bytes_of(boundary_pairs_) + bytes_of(pair_summary_) + bytes_of(check_skip_) + bytes_of(energy_scratch_) +
+         grid_.memory_bytes();
 }
 
 template class World<PrismMode>;

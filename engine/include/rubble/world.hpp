@@ -26,6 +26,7 @@
 // pair that stops overlapping has its history reset; a rebuild of the candidate list carries
 // the history of every pair that survives into the new list.
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <type_traits>
 #include <vector>
@@ -316,7 +317,7 @@ class World {
   // kick_and_drift's measure for needs_rebuild: the largest displacement since the last rebuild
   // (m) and the first particle whose displacement is not finite (particle_count() if none).
   double moved_max_ = 0.0;
-  int moved_first_non_finite_ = 0;
+  int moved_first_non_finite_ = std::numeric_limits<int>::max();
 
   double max_depth_ = 0.0;
   int deepest_pair_ = -1;
