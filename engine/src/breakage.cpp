@@ -79,18 +79,6 @@ void build_mesh(const ConvexPolygon& omega, double spacing, std::vector<Vec2>& p
   }
 }
 
-// Edges whose supporting line passes within `band` of x.
-EdgeMask edges_near(const ConvexPolygon& omega, const Vec2& x, double band) {
-  EdgeMask mask = 0;
-  const int n = omega.size();
-  for (int k = 0; k < n; ++k) {
-    const Vec2 e = omega[k + 1 == n ? 0 : k + 1] - omega[k];
-    const double h = cross(e, x - omega[k]);  // distance * |e|
-    if (h * h <= band * band * e.squaredNorm()) mask |= EdgeMask{1} << k;
-  }
-  return mask;
-}
-
 // F of one part from its force sum `f`, the unnormalised direction d = K - O, the normal into
 // the part `nrm` (|nrm| = |d|) and inv = 1 / (|d|^2 t):  tau = f.d inv, sigma = -f.nrm inv.
 struct PartResult {
@@ -168,6 +156,9 @@ struct MeshEdge {  // trivial: the search fills the edges it uses, nothing is ze
   Vec2 start;   // vertex k: mesh point `base`
   Vec2 along;   // vertex k+1 - vertex k
   long parts;   // equal parts; interior points base + 1 .. base + parts - 1
+  double a2;    // |along|^2
+  double len;   // |along|
+  double scale; // parts / a2: a parameter along the edge in units of the spacing
   double step;  // 1 / parts
   long base;    // mesh index of the start vertex
 };
@@ -270,7 +261,10 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
     MeshEdge& e = edges[static_cast<std::size_t>(k)];
     e.start = omega[k];
     e.along = omega[k + 1 == ne ? 0 : k + 1] - omega[k];
-    e.parts = edge_parts(e.along.norm(), spacing);
+    e.a2 = e.along.squaredNorm();
+    e.len = std::sqrt(e.a2);  // (= along.norm(), bit for bit)
+    e.parts = edge_parts(e.len, spacing);
+    e.scale = static_cast<double>(e.parts) / e.a2;
     e.step = 1.0 / static_cast<double>(e.parts);
     e.base = mesh_points;
     mesh_points += e.parts;
@@ -283,6 +277,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
 
   const std::size_t n = loads.size();
   const double band = p.boundary_band_fraction * w;
+  std::array<double, kMaxPolygonVertices> h_edge;  // cross(edge, O - start) of each edge, per origin
   // Not zeroed (this runs for every loaded particle on every check): entries 0 .. others - 1
   // are written before they are read.
   std::array<double, kStackLoads> qx_s, qy_s, fx_s, fy_s;
@@ -320,37 +315,60 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
     if (!loads[i].origin) continue;
     const Vec2 o = loads[i].point;
     const double fox = loads[i].force.x(), foy = loads[i].force.y();
+    // The other loads relative to O, gathered at the first line that is evaluated (about half
+    // of the origins of a loaded particle have none within L_crit).
     std::size_t others = 0;
-    for (std::size_t k = 0; k < n; ++k) {
-      if (k == i) continue;
-      const Vec2 q = loads[k].point - o;
-      qx[others] = q.x();
-      qy[others] = q.y();
-      fx[others] = loads[k].force.x();
-      fy[others] = loads[k].force.y();
-      pt[others] = &loads[k].point;
-      ++others;
-    }
-    const EdgeMask on_edges = edges_near(omega, o, band);
+    bool gathered = false;
+    auto gather_others = [&] {
+      for (std::size_t k = 0; k < n; ++k) {
+        if (k == i) continue;
+        const Vec2 q = loads[k].point - o;
+        qx[others] = q.x();
+        qy[others] = q.y();
+        fx[others] = loads[k].force.x();
+        fy[others] = loads[k].force.y();
+        pt[others] = &loads[k].point;
+        ++others;
+      }
+      gathered = true;
+    };
+    // Edges whose supporting line passes within `band` of O, and those beyond L_crit of O.
+    EdgeMask on_edges = 0, far_edges = 0;
+    const double reach = l_crit + 1e-12 * (std::abs(o.x()) + std::abs(o.y()) + w);
+    const double reach2 = reach * reach;
     for (int k = 0; k < ne; ++k) {
-      if ((on_edges >> k) & 1U) continue;  // every point of edge k lies along O's edge
+      const MeshEdge& e = edges[static_cast<std::size_t>(k)];
+      const double h = cross(e.along, o - e.start);  // distance * |e|
+      h_edge[static_cast<std::size_t>(k)] = h;
+      if (h * h <= band * band * e.a2) on_edges |= EdgeMask{1} << k;
+      // The edge's line farther from O than L_crit (plus the mesh points' rounding): none of
+      // its points is within L_crit.
+      if (!(h * h <= reach2 * e.a2)) far_edges |= EdgeMask{1} << k;
+    }
+    for (int k = 0; k < ne; ++k) {
+      if (((on_edges | far_edges) >> k) & 1U) continue;  // along O's edge, or out of reach
       const bool on_prev = (on_edges >> (k == 0 ? ne - 1 : k - 1)) & 1U;  // its start vertex does too
       const MeshEdge& e = edges[static_cast<std::size_t>(k)];
       // Mesh points of this edge within L_crit of O: s in [s_lo, s_hi] along the edge, in units
       // of the spacing (widened: the exact length test below decides).
       long m_lo = 0, m_hi = e.parts - 1;
       if (std::isfinite(l_crit2)) {
-        const Vec2 w0 = e.start - o;
-        const double a2 = e.along.squaredNorm(), b1 = e.along.dot(w0);
-        const double disc = b1 * b1 - a2 * (w0.squaredNorm() - l_crit2);
-        if (!(disc >= 0.0) || !(a2 > 0.0)) continue;
-        const double sq = std::sqrt(disc);
+        // |w0 + s e|^2 = L_crit^2 at s = (-b1 -+ sqrt(disc)) / a2, with disc = a2 L_crit^2 - h^2
+        // (Lagrange's identity: a2 |w0|^2 - b1^2 = h^2); near tangency disc may round below 0.
+        if (!(e.a2 > 0.0)) continue;
+        const double h = h_edge[static_cast<std::size_t>(k)];
+        const double b1 = e.along.dot(e.start - o);
+        const double sq = std::sqrt(std::max(0.0, e.a2 * l_crit2 - h * h));
         const double parts = static_cast<double>(e.parts);
-        const double s_lo = (-b1 - sq) / a2 * parts, s_hi = (-b1 + sq) / a2 * parts;
-        if (s_hi < -1.0 || s_lo > parts + 1.0) continue;
-        // (Truncation is within one of floor / ceil: widen by two.)
-        m_lo = std::max(m_lo, static_cast<long>(std::max(s_lo, -4.0)) - 2);
-        m_hi = std::min(m_hi, static_cast<long>(std::min(s_hi, parts + 4.0)) + 2);
+        const double s_lo = (-b1 - sq) * e.scale, s_hi = (-b1 + sq) * e.scale;
+        // Widened against the rounding of s and of the mesh points: near tangency (disc ~ 0) an
+        // error of ~1e-16 a2 L_crit^2 in disc moves s by ~1e-8 L_crit |e| / a2 parts; the margin
+        // is 100 times that, and a hair more. (A line near L_crit long cannot fail: L_crit is
+        // raised by 1e-12. The exact length test below decides which lines are evaluated.)
+        const double margin = 1e-6 * (parts + (std::abs(b1) + l_crit * e.len) * e.scale) + 1e-6;
+        if (s_hi < -margin || s_lo > parts + margin) continue;
+        m_lo = std::max(m_lo, static_cast<long>(std::ceil(std::max(s_lo - margin, -1.0))));
+        m_hi = std::min(m_hi, static_cast<long>(std::floor(std::min(s_hi + margin, parts + 1.0))));
       }
       for (long m = m_lo; m <= m_hi; ++m) {
         if (m == 0 && on_prev) continue;
@@ -358,6 +376,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
         const double dx = kj.x() - o.x(), dy = kj.y() - o.y();
         const double len2 = dx * dx + dy * dy;
         if (len2 < min_line2 || len2 > l_crit2) continue;
+        if (!gathered) gather_others();
         // Partition: closed parts, a load on the line belongs to both (like O_i itself).
         // Branch-free over the loads with the floating-point filter of orientation_filtered;
         // if any sign is uncertain, the whole partition is redone with the exact predicate.

@@ -59,10 +59,23 @@ void World<Mode>::breakage_pass() {
   // The search is the expensive part of breakage: parallel from fewer particles than the rest.
   parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
     const auto i = static_cast<std::uint32_t>(ii);
-    // The particle's active contacts, in pair order, from its part of the pair index.
+    // The particle's active contacts, in pair order, from its part of the pair index: counted
+    // in the same pass as the first force bound's sums.
     const std::uint32_t begin = pair_start_[i], end = pair_start_[i + 1];
+    // The force bound first, straight from the pair records: most particles of a bed carry
+    // far too little to fail on any line, and are done with here. First without a square root:
+    // |f| <= |f_x| + |f_y| (+ |f_z|), so this bound is at least the exact one below (widened
+    // against rounding by loose_factor) and proves what it would, for additions only.
     int contacts = 0;
-    for (std::uint32_t q = begin; q < end && contacts < 2; ++q) contacts += pairs_[pair_list_[q]].active ? 1 : 0;
+    double sum1 = 0.0;
+    Vec resultant1 = Mode::zero();
+    for (std::uint32_t q = begin; q < end; ++q) {
+      const ContactPair<Mode>& p = pairs_[pair_list_[q]];
+      if (!p.active) continue;
+      ++contacts;
+      sum1 += p.force.template lpNorm<1>();
+      resultant1 += p.i == i ? Vec(-p.force) : p.force;
+    }
     if (contacts < 2) {
       check_skip_[i] = 1;
       return;
@@ -72,41 +85,25 @@ void World<Mode>::breakage_pass() {
       return;
     }
     check_skip_[i] = 0;
-    // The force bound first, straight from the pair records: most particles of a bed carry
-    // far too little to fail on any line, and are done with here. First without a square root:
-    // |f| <= |f_x| + |f_y| (+ |f_z|), so this bound is at least the exact one below (widened
-    // against rounding by loose_factor) and proves what it would, for additions only.
     const double min_line = breakage_.min_line_fraction * longest_edge_[i];
-    {
-      double sum1 = 0.0;
-      Vec resultant = Mode::zero();
-      for (std::uint32_t q = begin; q < end; ++q) {
-        const ContactPair<Mode>& p = pairs_[pair_list_[q]];
-        if (!p.active) continue;
-        sum1 += p.force.template lpNorm<1>();
-        resultant += p.i == i ? Vec(-p.force) : p.force;
-      }
-      if (0.5 * (sum1 + resultant.template lpNorm<1>()) * loose_factor < min_line * thickness_[i]) return;
-    }
+    if (0.5 * (sum1 + resultant1.template lpNorm<1>()) * loose_factor < min_line * thickness_[i]) return;
+    // The exact bound, gathering the loads on the way (the pair stores the force on j; particle
+    // i of the pair feels the opposite).
+    thread_local std::vector<typename Mode::Load> loads;
+    loads.clear();
     {
       double sum = 0.0;
       Vec resultant = Mode::zero();
       for (std::uint32_t q = begin; q < end; ++q) {
-        const ContactPair<Mode>& p = pairs_[pair_list_[q]];
+        const std::uint32_t k = pair_list_[q];
+        const ContactPair<Mode>& p = pairs_[k];
         if (!p.active) continue;
+        const Vec f = p.i == i ? Vec(-p.force) : p.force;
         sum += p.force.norm();
-        resultant += p.i == i ? Vec(-p.force) : p.force;
+        resultant += f;
+        loads.push_back({p.point, f, static_cast<int>(k)});
       }
       if (longest_failing_line(sum, resultant.norm(), thickness_[i], breakage_) < min_line) return;
-    }
-    thread_local std::vector<typename Mode::Load> loads;
-    loads.clear();
-    for (std::uint32_t q = begin; q < end; ++q) {
-      const std::uint32_t k = pair_list_[q];
-      const ContactPair<Mode>& p = pairs_[k];
-      if (!p.active) continue;
-      // The pair stores the force on j; particle i of the pair feels the opposite.
-      loads.push_back({p.point, p.i == i ? Vec(-p.force) : p.force, static_cast<int>(k)});
     }
     std::uint64_t dt_refusals = 0;
     const double t = thickness_[i];

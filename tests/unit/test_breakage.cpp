@@ -681,6 +681,34 @@ TEST(FailurePlane, PrunedSearchFindsWhatABruteForceFinds) {
     const FailureSearch s = find_failure_plane(omega, kT, loads, p);
     const BruteForce ref = brute_force(omega, kT, loads, p);
     ASSERT_EQ(s.best.has_value(), ref.best.has_value()) << "trial " << trial;
+    // The per-edge ranges visit every line within L_crit: the search evaluates exactly the lines
+    // whose length lies in [min_line, L_crit] (a range cut too tight would evaluate fewer).
+    {
+      double total = 0.0;
+      Vec2 resultant(0.0, 0.0);
+      for (const Load& l : loads) total += l.force.norm(), resultant += l.force;
+      const double l_crit = longest_failing_line(total, resultant.norm(), kT, p);
+      const double min_line = p.min_line_fraction * w;
+      long within = 0;
+      if (l_crit >= min_line && total > 0.0) {
+        const std::vector<Vec2> mesh = boundary_mesh(omega, p.mesh_spacing * w);
+        const int ne = omega.size();
+        for (const Load& l : loads) {
+          for (const Vec2& k : mesh) {
+            bool along = false;
+            for (int e = 0; e < ne; ++e) {
+              const Vec2 ed = omega[(e + 1) % ne] - omega[e];
+              along |= std::abs(cross(ed, l.point - omega[e])) <= p.boundary_band_fraction * w * ed.norm() &&
+                       std::abs(cross(ed, k - omega[e])) <= 1e-12 * w * ed.norm();
+            }
+            const double dx = k.x() - l.point.x(), dy = k.y() - l.point.y();
+            const double len2 = dx * dx + dy * dy;
+            if (!along && len2 >= min_line * min_line && len2 <= l_crit * l_crit) ++within;
+          }
+        }
+      }
+      EXPECT_EQ(s.evaluated, within) << "trial " << trial;
+    }
     if (s.evaluated + s.skipped > 0) {  // else the force bound said up front that nothing fails
       EXPECT_EQ(s.evaluated + s.skipped,
                 static_cast<long>(n * boundary_mesh(omega, p.mesh_spacing * w).size()))
