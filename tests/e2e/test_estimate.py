@@ -13,6 +13,7 @@
     /usr/bin/python3 tests/e2e/test_estimate.py --server S --worker W --client C --stubs DIR
 """
 import json
+import math
 import os
 import re
 import subprocess
@@ -90,10 +91,12 @@ def test_dry_run(cluster):
                   r"critical path (\S+):", out)
     assert m, out
     wall, share, critical = (parse_duration(g) for g in m.groups())
-    assert abs(share - hours["total"] * 3600 / 16) <= 0.006 * 3600 / 16 * 16 + 2, (share, hours["total"])
+    # The total is printed to 4 significant digits ("111" stands for 110.95 ... 111.05 h).
+    total_half_unit = 0.5 * 10 ** (math.floor(math.log10(abs(hours["total"]))) - 3)
+    assert abs(share - hours["total"] * 3600 / 16) <= total_half_unit * 3600 / 16 + 2, (share, hours["total"])
     assert wall == max(share, critical), (wall, share, critical)
     one = re.search(r"wall time on 1 worker \(one core each\): (\S+(?: \S+)?) ", out)
-    assert one and abs(parse_duration(one.group(1)) - hours["total"] * 3600) < 0.006 * 3600 * 5 + 2, out
+    assert one and abs(parse_duration(one.group(1)) - hours["total"] * 3600) <= total_half_unit * 3600 + 2, out
 
     # Bad input: named, exit 2, nothing printed as if it worked.
     r = cli("submit", REFERENCE, "--dry-run", "--estimate", "--workers", "0", expect=2)
