@@ -551,6 +551,7 @@ TEST(FailurePlane, CallerPredicateRefusesPlanesInDecreasingFailureOrder) {
 struct BruteForce {
   double max_failure = -kInf;
   std::optional<CandidatePlane> best;
+  long within_reach = 0;  // candidate lines no longer than the force bound's L_crit
 };
 BruteForce brute_force(const ConvexPolygon& omega, double t, const std::vector<Load>& loads,
                        const BreakageParams& p) {
@@ -562,6 +563,10 @@ BruteForce brute_force(const ConvexPolygon& omega, double t, const std::vector<L
     const Vec2 e = omega[(k + 1) % ne] - omega[k];
     return std::abs(cross(e, x - omega[k])) <= band * e.norm();
   };
+  double total = 0.0;
+  Vec2 resultant(0.0, 0.0);
+  for (const Load& l : loads) total += l.force.norm(), resultant += l.force;
+  const double l_crit = total > 0.0 ? longest_failing_line(total, resultant.norm(), t, p) : 0.0;
   std::vector<CandidatePlane> failing;
   for (int i = 0; i < static_cast<int>(loads.size()); ++i) {
     for (int j = 0; j < static_cast<int>(mesh.size()); ++j) {
@@ -573,6 +578,10 @@ BruteForce brute_force(const ConvexPolygon& omega, double t, const std::vector<L
         along |= on_edge(o, e, p.boundary_band_fraction * w) && on_edge(k, e, 1e-12 * w);
       }
       if (along) continue;
+      // (The length in the search's own arithmetic, so that the count is exact.)
+      const double dx = k.x() - o.x(), dy = k.y() - o.y(), min_line = p.min_line_fraction * w;
+      const double len2 = dx * dx + dy * dy;
+      if (l_crit >= min_line && len2 >= min_line * min_line && len2 <= l_crit * l_crit) ++out.within_reach;
       CandidatePlane a = evaluate_candidate(loads, i, k, 1, t, p);
       const CandidatePlane b = evaluate_candidate(loads, i, k, -1, t, p);
       if (b.failure > a.failure) a = b;
@@ -683,32 +692,7 @@ TEST(FailurePlane, PrunedSearchFindsWhatABruteForceFinds) {
     ASSERT_EQ(s.best.has_value(), ref.best.has_value()) << "trial " << trial;
     // The per-edge ranges visit every line within L_crit: the search evaluates exactly the lines
     // whose length lies in [min_line, L_crit] (a range cut too tight would evaluate fewer).
-    {
-      double total = 0.0;
-      Vec2 resultant(0.0, 0.0);
-      for (const Load& l : loads) total += l.force.norm(), resultant += l.force;
-      const double l_crit = longest_failing_line(total, resultant.norm(), kT, p);
-      const double min_line = p.min_line_fraction * w;
-      long within = 0;
-      if (l_crit >= min_line && total > 0.0) {
-        const std::vector<Vec2> mesh = boundary_mesh(omega, p.mesh_spacing * w);
-        const int ne = omega.size();
-        for (const Load& l : loads) {
-          for (const Vec2& k : mesh) {
-            bool along = false;
-            for (int e = 0; e < ne; ++e) {
-              const Vec2 ed = omega[(e + 1) % ne] - omega[e];
-              along |= std::abs(cross(ed, l.point - omega[e])) <= p.boundary_band_fraction * w * ed.norm() &&
-                       std::abs(cross(ed, k - omega[e])) <= 1e-12 * w * ed.norm();
-            }
-            const double dx = k.x() - l.point.x(), dy = k.y() - l.point.y();
-            const double len2 = dx * dx + dy * dy;
-            if (!along && len2 >= min_line * min_line && len2 <= l_crit * l_crit) ++within;
-          }
-        }
-      }
-      EXPECT_EQ(s.evaluated, within) << "trial " << trial;
-    }
+    EXPECT_EQ(s.evaluated, ref.within_reach) << "trial " << trial;
     if (s.evaluated + s.skipped > 0) {  // else the force bound said up front that nothing fails
       EXPECT_EQ(s.evaluated + s.skipped,
                 static_cast<long>(n * boundary_mesh(omega, p.mesh_spacing * w).size()))
