@@ -104,39 +104,45 @@ using namespace detail;
 
 namespace {
 // The seven walls of the box, from their rectangles in the box plane (`slab` makes a mode's wall
-// of one): the same layout in both modes.
+// of one): the same layout in both modes. No point lies inside two walls: each flange starts
+// where its end wall ends (x = L + w, x = −w), so a block pressed on an end wall near the shear
+// plane, or lying on the shear plane over an end wall's top, meets one wall, not two (flanges
+// that overlapped the end walls pushed with twice the wall's stiffness in those 5 cm). The
+// flanges are as long as the box, whatever δ_max (δ_max < L): the run to 2 cm and the run to
+// 0.4 m have the same walls, so the same preparation bit for bit.
 template <class W, class Slab>
-ShearBoxWalls add_box_walls(W& world, double length, double height, double top, double flange_length, Slab slab) {
+ShearBoxWalls add_box_walls(W& world, double length, double height, double top, Slab slab) {
   const double w = kWallThickness;
   const double half = 0.5 * height;
+  const double flange = length;
   const auto rest = W::Vec::Zero().eval();
   ShearBoxWalls b;
   b.top = top;
-  // Lower half: floor and end walls up to the shear plane, and the flange beyond x = L that
-  // carries the upper half's overhang (its top face in the shear plane).
+  // Lower half: floor and end walls up to the shear plane, and the flange beyond the right end
+  // wall that carries the upper half's overhang (its top face in the shear plane).
   b.floor = world.add_driven_wall("floor", slab(-w, -w, length + w, 0.0), rest);
   b.lower_left = world.add_driven_wall("lower left wall", slab(-w, 0.0, 0.0, half), rest);
   b.lower_right = world.add_driven_wall("lower right wall", slab(length, 0.0, length + w, half), rest);
-  b.lower_flange = world.add_driven_wall("lower flange", slab(length, half - w, length + flange_length + w, half), rest);
-  // Upper half: end walls from the shear plane up, and the flange left of x = 0 that slides over
-  // the lower half's exposed top (its bottom face in the shear plane).
+  b.lower_flange = world.add_driven_wall("lower flange", slab(length + w, half - w, length + w + flange, half), rest);
+  // Upper half: end walls from the shear plane up, and the flange left of the left end wall that
+  // slides over the lower half's exposed top (its bottom face in the shear plane).
   b.upper_left = world.add_driven_wall("upper left wall", slab(-w, half, 0.0, top), rest);
   b.upper_right = world.add_driven_wall("upper right wall", slab(length, half, length + w, top), rest);
-  b.upper_flange = world.add_driven_wall("upper flange", slab(-flange_length - w, half, 0.0, half + w), rest);
+  b.upper_flange = world.add_driven_wall("upper flange", slab(-w - flange, half, -w, half + w), rest);
   return b;
 }
 }  // namespace
 
 ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double height, double top,
-                            double flange_length, double thickness) {
+                            double thickness) {
   const double w = kWallThickness;
   // The walls of prism mode, deeper than the specimen on both sides.
-  ShearBoxWalls b = add_box_walls(world, length, height, top, flange_length, [&](double x0, double y0, double x1, double y1) {
+  ShearBoxWalls b = add_box_walls(world, length, height, top, [&](double x0, double y0, double x1, double y1) {
     return extruded_polytope(ConvexPolygon::box(x0, y0, x1, y1), -w, thickness + w);
   });
   // Front and back: fixed, spanning both halves and their travel (they carry no shear force of
   // the box: the shear force is the x force on the upper half's walls and the lid).
-  const double x0 = -flange_length - 2.0 * w, x1 = length + flange_length + 2.0 * w;
+  const double x0 = -length - 2.0 * w, x1 = 2.0 * length + 2.0 * w;
   // Frictionless: they stand for the box plane of prism mode, which holds the blocks in it and
   // takes no tangential force. With the material's wall friction (0.3) on them, the pseudo-2D
   // specimen was 12-33 % stronger than in prism mode (docs/performance.md, "Polyhedron against
@@ -150,9 +156,8 @@ ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double 
   return b;
 }
 
-ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top,
-                            double flange_length) {
-  return add_box_walls(world, length, height, top, flange_length, &ConvexPolygon::box);
+ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top) {
+  return add_box_walls(world, length, height, top, &ConvexPolygon::box);
 }
 
 // ---- porosity --------------------------------------------------------------------------------
@@ -424,9 +429,9 @@ ShearBoxWalls packing_box(W& world, const PackingParams& params, const std::vect
   const PackingRegion region = packing_region(params);
   ShearBoxWalls walls;
   if constexpr (kFlat<W>) {
-    walls = add_shear_box(world, params.box_length, params.box_height, region.wall_top, 0.0);
+    walls = add_shear_box(world, params.box_length, params.box_height, region.wall_top);
   } else {
-    walls = add_shear_box(world, params.box_length, params.box_height, region.wall_top, 0.0, params.box_thickness());
+    walls = add_shear_box(world, params.box_length, params.box_height, region.wall_top, params.box_thickness());
   }
   add_particles(world, particles, params.block.thickness);
   return walls;

@@ -361,11 +361,9 @@ class ShearTest {
     const double L = params.packing.box_length;
     const PackingRegion region = packing_region(params.packing);
     if constexpr (Mode::dim == 2) {
-      t.walls_ = add_shear_box(t.world_, L, params.packing.box_height, region.wall_top,
-                               params.fidelity.max_shear_displacement);
+      t.walls_ = add_shear_box(t.world_, L, params.packing.box_height, region.wall_top);
     } else {
-      t.walls_ = add_shear_box(t.world_, L, params.packing.box_height, region.wall_top,
-                               params.fidelity.max_shear_displacement, params.packing.box_thickness());
+      t.walls_ = add_shear_box(t.world_, L, params.packing.box_height, region.wall_top, params.packing.box_thickness());
     }
     add_particles(t.world_, packing.particles, params.packing.block.thickness);
     t.configure_breakage();
@@ -841,11 +839,10 @@ double time_per_particle_step(const Packing& packing, const ShearRunParams& para
   World<Mode> world(e);
   const PackingRegion region = packing_region(params.packing);
   if constexpr (Mode::dim == 2) {
-    add_shear_box(world, params.packing.box_length, params.packing.box_height, region.wall_top,
-                  params.fidelity.max_shear_displacement);
+    add_shear_box(world, params.packing.box_length, params.packing.box_height, region.wall_top);
   } else {
     add_shear_box(world, params.packing.box_length, params.packing.box_height, region.wall_top,
-                  params.fidelity.max_shear_displacement, params.packing.box_thickness());
+                  params.packing.box_thickness());
   }
   add_particles(world, packing.particles, params.packing.block.thickness);
   world.run(static_cast<std::uint64_t>(std::max(1, steps / 10)));  // the first contacts, the first list

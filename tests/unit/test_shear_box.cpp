@@ -30,9 +30,9 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 // shearing, in the release and consolidation of the large-block bed: the golden run is chosen to
 // break a lot, not to be a study configuration.
 constexpr const char* kGoldenRun =
-    "events 156 (before 122, during 34), particles 76 -> 232, steps 89280, mean S 0x1.ede547b532626p+6, max S "
-    "0x1.60ccb8d2d5dd9p+7, tau 0x1.44dd8aaaabc3ep+12, tau_max 0x1.cce9680a28b04p+12, phi 0x1.e5c14aa5cb9cp-3, "
-    "phi_c 0x1.8867bb353279cp-3, dilation -0x1.4d5fe4507b1p-9";
+    "events 234 (before 227, during 7), particles 77 -> 311, steps 98927, mean S 0x1.42c86054c19efp+7, max S "
+    "0x1.8099484484a07p+7, tau 0x1.a8602a1e2f3fdp+12, tau_max 0x1.f6749005247b6p+12, phi 0x1.db5c84732863cp-3, "
+    "phi_c 0x1.89d6ac810b3bcp-3, dilation -0x1.6c7fbda0f68p-11";
 
 PackingParams large_packing(std::uint64_t seed, double porosity = 0.0) {
   PackingParams p;
@@ -180,7 +180,7 @@ TEST_F(ShearBox, PackingFillsTheBoxToItsHeight) {
 double largest_displacement_when_released(const std::vector<PackedParticle>& particles, const PackingParams& p,
                                           double seconds) {
   PrismWorld world(p.engine);
-  add_shear_box(world, p.box_length, p.box_height, 2.0 * p.box_height, 0.0);
+  add_shear_box(world, p.box_length, p.box_height, 2.0 * p.box_height);
   for (const auto& q : particles)
     world.add_particle(ConvexPolygon(q.vertices.begin(), q.vertices.end()), p.block.thickness, q.velocity,
                        q.angular_velocity);
@@ -210,7 +210,7 @@ TEST_F(ShearBox, AStoredPackingStaysAtRestWhenReleasedAtTheRunsFriction) {
   aided.friction_particle = aided.friction_wall = 1.0;
   aided.global_damping = 10.0;
   PrismWorld bed(aided);
-  add_shear_box(bed, 0.6, 0.4, 1.2, 0.0);
+  add_shear_box(bed, 0.6, 0.4, 1.2);
   Rng rng(1);
   ASSERT_EQ(place_random_blocks(bed, rng, static_cast<int>(k.particles.size()), k.params.block, 0.0, 0.6, 0.0, 0.9),
             static_cast<int>(k.particles.size()));
@@ -514,6 +514,61 @@ TEST_F(ShearBox, BitIdenticalOnRepeatAndOnTwoThreads) {
   EXPECT_TRUE(same_series(a.series, b.series));
   EXPECT_EQ(a.events.size(), b.events.size());
   EXPECT_EQ(a.summary.window.mean_shear_force, b.summary.window.mean_shear_force);
+}
+
+// docs/model.md, "Shear box": no point of the box is inside two walls (the flanges once
+// overlapped the end walls' last 50 mm next to the shear plane, where a block met two walls and
+// felt twice the stiffness), and the walls do not depend on δ_max.
+TEST(ShearBoxWalls, NoPointIsInsideTwoWallsAndTheFlangesAreAsLongAsTheBox) {
+  for (const double L : {0.6, 3.0}) {
+    PrismWorld world(EngineParams{});
+    const ShearBoxWalls w = add_shear_box(world, L, 0.4, 0.8);
+    const std::vector<std::uint32_t> walls = {w.floor,     w.lower_left,  w.lower_right, w.lower_flange,
+                                              w.upper_left, w.upper_right, w.upper_flange};
+    for (std::size_t a = 0; a < walls.size(); ++a)
+      for (std::size_t b = a + 1; b < walls.size(); ++b) {
+        const Aabb2 p = bounding_box(world.boundary(walls[a]).world_shape);
+        const Aabb2 q = bounding_box(world.boundary(walls[b]).world_shape);
+        const double dx = std::min(p.hi.x(), q.hi.x()) - std::max(p.lo.x(), q.lo.x());
+        const double dy = std::min(p.hi.y(), q.hi.y()) - std::max(p.lo.y(), q.lo.y());
+        EXPECT_FALSE(dx > 1e-12 && dy > 1e-12) << "L = " << L << ": " << world.boundary(walls[a]).name << " and "
+                                               << world.boundary(walls[b]).name << " overlap " << dx << " x " << dy;
+      }
+    // The flanges cover any δ_max below L: the upper one reaches x = -L beyond the left wall's
+    // outer face, the lower one x = 2 L beyond the right wall's.
+    EXPECT_LE(bounding_box(world.boundary(w.upper_flange).world_shape).lo.x(), -L);
+    EXPECT_GE(bounding_box(world.boundary(w.lower_flange).world_shape).hi.x(), 2.0 * L);
+    // Their faces in the shear plane join the end walls' without a gap.
+    EXPECT_EQ(bounding_box(world.boundary(w.upper_flange).world_shape).hi.x(),
+              bounding_box(world.boundary(w.upper_left).world_shape).lo.x());
+    EXPECT_EQ(bounding_box(world.boundary(w.lower_flange).world_shape).lo.x(),
+              bounding_box(world.boundary(w.lower_right).world_shape).hi.x());
+  }
+}
+
+// A run to 6 mm and a run to 10 mm are the same run up to 6 mm, bit for bit: the preparation
+// and the samples do not depend on δ_max (they did while the flanges were δ_max long).
+TEST_F(ShearBox, TheRunToHalfTheDisplacementIsTheSameRunThatFar) {
+  ShearRunParams r = run_params();
+  r.breakage.internal_cohesion = 50.0e3;  // breaks during the preparation: a sensitive probe
+  r.fidelity.max_shear_displacement = 0.006;  // three samples of 2 mm
+  r.analysis_window = 0.006;
+  const ShearRunResult a = run_shear_test(packing(), r);
+  r.fidelity.max_shear_displacement = 0.01;
+  const ShearRunResult b = run_shear_test(packing(), r);
+  EXPECT_GT(a.summary.breakage_events_before_shearing, 0u);
+  EXPECT_EQ(a.summary.breakage_events_before_shearing, b.summary.breakage_events_before_shearing);
+  EXPECT_EQ(a.summary.consolidation_time, b.summary.consolidation_time);
+  EXPECT_EQ(a.summary.porosity_consolidated, b.summary.porosity_consolidated);
+  EXPECT_EQ(a.summary.lid_height_consolidated, b.summary.lid_height_consolidated);
+  const std::size_t n = a.series.shear_force.size();
+  ASSERT_GT(n, 1u);
+  ASSERT_GT(b.series.shear_force.size(), n);
+  for (std::size_t k = 0; k < n; ++k) {
+    EXPECT_EQ(a.series.shear_displacement[k], b.series.shear_displacement[k]) << k;
+    EXPECT_EQ(a.series.shear_force[k], b.series.shear_force[k]) << k;
+    EXPECT_EQ(a.series.particle_count[k], b.series.particle_count[k]) << k;
+  }
 }
 
 TEST_F(ShearBox, SnapshotsAtTheRequestedInterval) {

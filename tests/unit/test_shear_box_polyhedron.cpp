@@ -318,7 +318,7 @@ TEST(PolyhedronShearBox, ABoxTwoBlocksThickShearsWithItsLoadAndAreaOverItsThickn
   e.time_step = r.fidelity.time_step;
   World<PolyhedronMode> world(e);
   const double t = r.packing.block.thickness;
-  add_shear_box(world, L, r.packing.box_height, 1.0, 0.0, B);
+  add_shear_box(world, L, r.packing.box_height, 1.0, B);
   for (const PackedParticle& p : two.particles) world.add_particle(body_of(p), t, p.solid.velocity, p.solid.angular_velocity);
   world.run(4000);
   int wall_contacts = 0;

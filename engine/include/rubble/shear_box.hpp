@@ -13,8 +13,8 @@
 //        upper-left wall                                   upper-right wall
 //          |#|  lid ======================================   |#|
 //          |#|                                               |#|      upper half, moves +x
-//   ...====|#|  <- upper flange (under the upper half, covers 0 <= x <= δ of the lower half)
-//   -------+ +----------------------- y = H/2 ---------------+ +====... <- lower flange
+//   ...===+|#|  <- upper flange (under the upper half, covers 0 <= x <= δ of the lower half)
+//   -------+ +----------------------- y = H/2 ---------------+ ++===... <- lower flange
 //          |#|                                               |#|      (beyond x = L, carries
 //          |#|                                               |#|       the upper overhang)
 //          |#|###############  floor  y = 0  ################|#|      lower half, fixed
@@ -92,13 +92,13 @@ struct ShearBoxWalls {
   std::uint32_t upper_left = 0, upper_right = 0, upper_flange = 0;
   double top = 0.0;  // y of the walls' top, m
 };
-// All walls driven (zero velocity) so that packing can vibrate them; δ_max sets flange length.
-ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top,
-                            double flange_length);
+// All walls driven (zero velocity) so that packing can vibrate them. The flanges are as long as
+// the box (any δ_max < L) and start beyond the end walls: no point is inside two walls.
+ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top);
 // The same box in polyhedron mode: every wall extruded beyond both faces of the specimen, and a
 // front and a back wall at z = 0 and z = `thickness` (the pseudo-2D box of the study).
 ShearBoxWalls add_shear_box(World<PolyhedronMode>& world, double length, double height, double top,
-                            double flange_length, double thickness);
+                            double thickness);
 
 // The cost of polyhedron mode against prism mode on this packing, measured: both modes run the
 // packing in its box for `steps` steps on one thread; the ratio of their times per
