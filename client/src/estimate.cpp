@@ -77,7 +77,12 @@ int estimate_command(const std::string& file, const std::string& calibration_pat
       const ShearRunParams p = wire::to_engine(conf.parameters(), seed, conf.name());
       const RunCost r = estimate_run(p, cal);
       if (!by_set.count(conf.group())) set_order.push_back(conf.group());
-      for (Row* row : {&by_set[conf.group()], &by_class[r.cost_class + (p.packing.box_length > 0.6 + 1e-9 ? ", L > 0.6 m" : ", L = 0.6 m")]}) {
+      // Weak ice apart: below the calibration's cohesion the class's table raises the price.
+      const std::string cls = r.cost_class + (p.packing.box_length > 0.6 + 1e-9 ? ", L > 0.6 m" : ", L = 0.6 m") +
+                              (p.breakage.enabled() && p.breakage.internal_cohesion < kCalibrationCohesion
+                                   ? fmt::format(", c < {:g} kPa", kCalibrationCohesion / 1e3)
+                                   : "");
+      for (Row* row : {&by_set[conf.group()], &by_class[cls]}) {
         ++row->runs;
         row->particle_steps += r.particle_steps();
         row->seconds += r.core_seconds();

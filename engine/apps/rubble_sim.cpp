@@ -530,7 +530,7 @@ int cmd_calibrate(const std::string& out_arg, double segment) {
     const double box = p.packing.box_length * p.packing.box_height * p.packing.box_thickness();
     for (const bool breaking : {true, false}) {
       ShearRunParams q = p;
-      q.breakage.internal_cohesion = breaking ? 250e3 : std::numeric_limits<double>::infinity();
+      q.breakage.internal_cohesion = breaking ? kCalibrationCohesion : std::numeric_limits<double>::infinity();
       fmt::print(stderr, "calibrate: {} blocks, c = {}: shearing to {} m ...\n", size, breaking ? "250 kPa" : "inf",
                  segment);
       const ShearRunResult r = run_shear_test(k, q, ShearRunControl{});
@@ -547,7 +547,10 @@ int cmd_calibrate(const std::string& out_arg, double segment) {
       const std::string key = std::string(size) + (breaking ? "/breaking" : "/intact");
       const CostCalibration builtin = builtin_calibration();
       rates.growth_per_metre = builtin.classes.count(key) ? builtin.classes.at(key).growth_per_metre : segment_growth;
-      if (builtin.classes.count(key)) rates.factor_at_3m = builtin.classes.at(key).factor_at_3m;
+      if (builtin.classes.count(key)) {
+        rates.factor_at_3m = builtin.classes.at(key).factor_at_3m;
+        rates.by_cohesion = builtin.classes.at(key).by_cohesion;  // ratios to this c: kept
+      }
       rates.before_shearing_time = r.summary.shear_start_time;
       rates.ns_before_shearing =
           1e9 * prof.before_shearing.total() / static_cast<double>(std::max<std::uint64_t>(1, prof.particle_steps_before_shearing));

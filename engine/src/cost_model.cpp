@@ -65,6 +65,31 @@ double number(const nlohmann::json& j, const char* key, const std::string& where
 
 }  // namespace
 
+CohesionPoint at_cohesion(const CostRates& r, double cohesion) {
+  const auto& t = r.by_cohesion;
+  if (t.empty()) {
+    CohesionPoint one;
+    one.cohesion = cohesion;
+    one.growth_per_metre = r.growth_per_metre;
+    return one;
+  }
+  if (!(cohesion > t.front().cohesion)) return t.front();
+  if (!(cohesion < t.back().cohesion)) return t.back();
+  std::size_t i = 1;
+  while (t[i].cohesion < cohesion) ++i;
+  const CohesionPoint &a = t[i - 1], &b = t[i];
+  const double s = std::log(cohesion / a.cohesion) / std::log(b.cohesion / a.cohesion);
+  auto mix = [s](double x, double y) { return x + s * (y - x); };
+  CohesionPoint m;
+  m.cohesion = cohesion;
+  m.particle_steps_before = mix(a.particle_steps_before, b.particle_steps_before);
+  m.particles_at_shearing = mix(a.particles_at_shearing, b.particles_at_shearing);
+  m.growth_per_metre = mix(a.growth_per_metre, b.growth_per_metre);
+  m.ns_before_shearing = mix(a.ns_before_shearing, b.ns_before_shearing);
+  m.ns_shearing = mix(a.ns_shearing, b.ns_shearing);
+  return m;
+}
+
 std::string cost_class(const ShearRunParams& p, bool breaking) {
   return size_of(p.packing) + (breaking ? "/breaking" : "/intact");
 }
@@ -91,9 +116,15 @@ RunCost estimate_run(const ShearRunParams& p, const CostCalibration& c) {
                 ErrorSubject{"fidelity.time_step", fmt::format("{}", dt), "s"});
   const Fidelity& f = p.fidelity;
   const double mode_factor = f.mode == "polyhedron" ? c.polyhedron_factor : 1.0;
+  // The cohesion's part (1 and the class's growth without a table, or for an intact run).
+  const CohesionPoint q = breaking ? at_cohesion(rates, p.breakage.internal_cohesion) : at_cohesion(rates, 0.0);
   r.particles = blocks_in_box(p.packing, rates.porosity);
-  r.particle_steps_before = r.particles * rates.before_shearing_time / dt;
-  r.mean_particles = r.particles * (1.0 + 0.5 * rates.growth_per_metre * f.max_shear_displacement);
+  r.particle_steps_before = r.particles * rates.before_shearing_time / dt * q.particle_steps_before;
+  // At most 2^generation_limit pieces of a block (a particle breaks while its generation is
+  // below the limit): a growth measured over the first 10 cm cannot run away over 0.4 m.
+  const double most = breaking ? std::ldexp(1.0, std::clamp(p.breakage.generation_limit, 0, 64)) : 1.0;
+  r.mean_particles =
+      r.particles * std::min(most, q.particles_at_shearing + 0.5 * q.growth_per_metre * f.max_shear_displacement);
   r.particle_steps_shearing = r.mean_particles * f.max_shear_displacement / (f.shear_rate * dt);
   // The breakage check's share of a particle-step scales with how often it runs.
   const int k = std::max(1, f.breakage_check_interval);
@@ -101,9 +132,11 @@ RunCost estimate_run(const ShearRunParams& p, const CostCalibration& c) {
     return ns * (1.0 + (x.factor_at_3m - 1.0) * std::max(0.0, p.packing.box_length - 0.6) / 2.4);
   };
   const double i_shear = at_length(intact, intact.ns_shearing), i_before = at_length(intact, intact.ns_before_shearing);
-  const double ns_shear = breaking ? i_shear + (at_length(rates, rates.ns_shearing) - i_shear) / k : i_shear;
+  const double ns_shear =
+      breaking ? i_shear + (at_length(rates, rates.ns_shearing * q.ns_shearing) - i_shear) / k : i_shear;
   const double ns_before =
-      breaking ? i_before + (at_length(rates, rates.ns_before_shearing) - i_before) / k : i_before;
+      breaking ? i_before + (at_length(rates, rates.ns_before_shearing * q.ns_before_shearing) - i_before) / k
+               : i_before;
   r.seconds_before = 1e-9 * mode_factor * ns_before * r.particle_steps_before;
   r.seconds_shearing = 1e-9 * mode_factor * ns_shear * r.particle_steps_shearing;
   return r;
@@ -149,6 +182,17 @@ std::string to_json(const CostCalibration& c) {
                     {"factor_at_3m", r.factor_at_3m},
                     {"packing_steps", r.packing_steps},
                     {"ns_packing", r.ns_packing}};
+    if (!r.by_cohesion.empty()) {
+      nlohmann::ordered_json t = nlohmann::ordered_json::array();
+      for (const CohesionPoint& q : r.by_cohesion)
+        t.push_back({{"cohesion", q.cohesion},
+                     {"particle_steps_before", q.particle_steps_before},
+                     {"particles_at_shearing", q.particles_at_shearing},
+                     {"growth_per_metre", q.growth_per_metre},
+                     {"ns_before_shearing", q.ns_before_shearing},
+                     {"ns_shearing", q.ns_shearing}});
+      classes[key]["by_cohesion"] = t;
+    }
   }
   j["classes"] = classes;
   return j.dump(2) + "\n";
@@ -186,6 +230,32 @@ CostCalibration calibration_from_json(const std::string& text, const std::string
     r.factor_at_3m = v.contains("factor_at_3m") ? number(v, "factor_at_3m", where, source) : 1.0;
     r.packing_steps = number(v, "packing_steps", where, source);
     r.ns_packing = number(v, "ns_packing", where, source);
+    if (v.contains("by_cohesion")) {
+      const nlohmann::json& t = v.at("by_cohesion");
+      if (!t.is_array())
+        throw Error(ErrorCode::invalid_input,
+                    fmt::format("cost calibration {}: '{}by_cohesion' must be an array of points", source, where),
+                    ErrorSubject{where + "by_cohesion", t.dump(), ""});
+      for (std::size_t i = 0; i < t.size(); ++i) {
+        const std::string at = fmt::format("{}by_cohesion[{}].", where, i);
+        if (!t[i].is_object())
+          throw Error(ErrorCode::invalid_input, fmt::format("cost calibration {}: '{}' must be an object", source, at),
+                      ErrorSubject{at, t[i].dump(), ""});
+        CohesionPoint q;
+        q.cohesion = number(t[i], "cohesion", at, source);
+        q.particle_steps_before = number(t[i], "particle_steps_before", at, source);
+        q.particles_at_shearing = number(t[i], "particles_at_shearing", at, source);
+        q.growth_per_metre = number(t[i], "growth_per_metre", at, source);
+        q.ns_before_shearing = number(t[i], "ns_before_shearing", at, source);
+        q.ns_shearing = number(t[i], "ns_shearing", at, source);
+        if (!(q.cohesion > 0.0) || (!r.by_cohesion.empty() && !(q.cohesion > r.by_cohesion.back().cohesion)))
+          throw Error(ErrorCode::invalid_input,
+                      fmt::format("cost calibration {}: '{}cohesion' = {} Pa must be > 0 and above the point before it",
+                                  source, at, q.cohesion),
+                      ErrorSubject{at + "cohesion", fmt::format("{}", q.cohesion), "Pa"});
+        r.by_cohesion.push_back(q);
+      }
+    }
     if (!(r.porosity < 1.0))
       throw Error(ErrorCode::invalid_input,
                   fmt::format("cost calibration {}: '{}porosity' = {} must be below 1", source, where, r.porosity),

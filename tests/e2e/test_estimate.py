@@ -84,8 +84,12 @@ def test_dry_run(cluster):
     with open(os.path.join(HERE, "..", "..", "engine", "presets", "cost-calibration.json")) as f:
         factor = json.load(f)["classes"]["small/breaking"]["factor_at_3m"]
     assert 3.4 < long_b / short_b < 3.6 * factor, (long_b, short_b, factor)
-    # Breaking costs more than its intact twin.
+    # Breaking costs more than its intact twin; a weak ice (the strength set's c = 10 ... 200 kPa)
+    # more than c >= 250 kPa, in both sizes (the calibration's table over the cohesion).
     assert float(by["small/intact, L = 0.6 m"][4]) < short_b
+    assert int(by["small/breaking, L = 0.6 m, c < 250 kPa"][1]) == 2 * 4 * 5, by
+    assert float(by["small/breaking, L = 0.6 m, c < 250 kPa"][4]) > 1.5 * short_b, by
+    assert float(by["large/breaking, L = 0.6 m, c < 250 kPa"][4]) > 1.5 * float(by["large/breaking, L = 0.6 m"][4]), by
     # Wall time on 16 workers: max(total / 16, critical path).
     m = re.search(r"wall time on 16 workers \(one core each\): (\S+(?: \S+)?) \(total / workers (\S+(?: \S+)?), "
                   r"critical path (\S+):", out)

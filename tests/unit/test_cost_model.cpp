@@ -6,6 +6,7 @@
 #include <fstream>
 #include <limits>
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include "rubble/config.hpp"
@@ -87,6 +88,74 @@ TEST(CostModel, LengthRateStepAndIntervalScaleTheCost) {
   EXPECT_EQ(estimate_run(run("[particles]\nsize = \"large\"\n"), c).cost_class, "large/intact");
   const RunCost poly = estimate_run(run("[fidelity]\nmode = \"polyhedron\"\n"), c);
   EXPECT_NEAR(poly.core_seconds() / intact.core_seconds(), 10.0, 1e-12);
+}
+
+TEST(CostModel, CohesionTableScalesABreakingRunAndInterpolatesInLogC) {
+  CostCalibration c = calibration();
+  CostRates& b = c.classes["small/breaking"];
+  b.by_cohesion = {CohesionPoint{.cohesion = 10e3, .particle_steps_before = 4.0, .particles_at_shearing = 3.0,
+                                 .growth_per_metre = 2.0, .ns_before_shearing = 1.5, .ns_shearing = 2.0},
+                   CohesionPoint{.cohesion = 250e3, .growth_per_metre = 0.5}};  // the class itself, its own g
+  const double n0 = 0.8 * 0.6 * 0.4 / (0.03 * 0.02), dt = 5e-6;
+  // At the table's weak end (and below it): every factor applies.
+  for (const char* cohesion : {"10e3", "1e3"}) {
+    const RunCost r = estimate_run(run(fmt::format("[breakage]\ncohesion = {}\n", cohesion).c_str()), c);
+    EXPECT_NEAR(r.particle_steps_before, 4.0 * n0 * 0.5 / dt, 1e-6 * r.particle_steps_before) << cohesion;
+    EXPECT_NEAR(r.mean_particles, n0 * (3.0 + 0.5 * 2.0 * 0.4), 1e-9 * n0) << cohesion;
+    // ns: the intact rate plus the breaking excess, the breaking rate scaled (100 x 1.5, 300 x 2).
+    EXPECT_NEAR(r.seconds_before / r.particle_steps_before, 1e-9 * 150.0, 1e-18) << cohesion;
+    EXPECT_NEAR(r.seconds_shearing / r.particle_steps_shearing, 1e-9 * 600.0, 1e-18) << cohesion;
+  }
+  // The mean count is capped at 2^generation_limit pieces a block: g = 100 per metre would give
+  // 3 + 20 blocks' worth at 0.4 m, a block makes at most 8 (limit 3) or 2 (limit 1).
+  b.by_cohesion[0].growth_per_metre = 100.0;
+  EXPECT_NEAR(estimate_run(run("[breakage]\ncohesion = 10e3\n"), c).mean_particles, 8.0 * n0, 1e-9 * n0);
+  EXPECT_NEAR(estimate_run(run("[breakage]\ncohesion = 10e3\ngeneration_limit = 1\n"), c).mean_particles, 2.0 * n0,
+              1e-9 * n0);
+  b.by_cohesion[0].growth_per_metre = 2.0;
+  // At and above the reference: the class as it is without a table.
+  CostCalibration plain = calibration();
+  for (const char* cohesion : {"250e3", "500e3"}) {
+    const ShearRunParams p = run(fmt::format("[breakage]\ncohesion = {}\n", cohesion).c_str());
+    EXPECT_DOUBLE_EQ(estimate_run(p, c).core_seconds(), estimate_run(p, plain).core_seconds()) << cohesion;
+  }
+  // Halfway in ln c (c = sqrt(10 x 250) kPa = 50 kPa): halfway between the factors.
+  const CohesionPoint mid = at_cohesion(b, 50e3);
+  EXPECT_NEAR(mid.particles_at_shearing, 2.0, 1e-12);
+  EXPECT_NEAR(mid.ns_shearing, 1.5, 1e-12);
+  EXPECT_NEAR(mid.growth_per_metre, 1.25, 1e-12);
+  // An intact run ignores its breaking class's table.
+  EXPECT_DOUBLE_EQ(estimate_run(run("[box]\nlength = 0.6\n"), c).core_seconds(),
+                   estimate_run(run("[box]\nlength = 0.6\n"), plain).core_seconds());
+  // The table survives JSON; a table out of order is refused with the field named.
+  const CostCalibration back = calibration_from_json(to_json(c), "mem");
+  ASSERT_EQ(back.classes.at("small/breaking").by_cohesion.size(), 2U);
+  EXPECT_EQ(back.classes.at("small/breaking").by_cohesion[0].ns_shearing, 2.0);
+  EXPECT_TRUE(back.classes.at("small/intact").by_cohesion.empty());
+  std::swap(b.by_cohesion[0], b.by_cohesion[1]);
+  try {
+    calibration_from_json(to_json(c), "cal.json");
+    FAIL() << "no error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("classes.small/breaking.by_cohesion[1].cohesion' = 10000 Pa"), std::string::npos)
+        << e.what();
+  }
+}
+
+TEST(CostModel, BuiltInCohesionTablesPriceAWeakIceDearer) {
+  // The weak ice of the strength set (c = 10 kPa) costs more per run than c = 250 kPa (measured:
+  // most blocks break during the release), in both sizes; c = ∞ less.
+  const CostCalibration c = builtin_calibration();
+  for (const char* size : {"small", "large"}) {
+    auto cost = [&](const char* cohesion) {
+      return estimate_run(run(fmt::format("[particles]\nsize = \"{}\"\n[breakage]\ncohesion = {}\n[fidelity]\n"
+                                          "preset = \"paper\"\n", size, cohesion).c_str()), c)
+          .core_seconds();
+    };
+    EXPECT_GT(cost("10e3"), 2.0 * cost("250e3")) << size;
+    EXPECT_GT(cost("50e3"), cost("250e3")) << size;
+    EXPECT_LT(cost("inf"), cost("250e3")) << size;
+  }
 }
 
 TEST(CostModel, PackingsAreCountedFromTheBlocksDeposited) {

@@ -14,13 +14,31 @@
 //                  ns_packing ns each; counted once per distinct packing (a campaign shares them)
 // Rates come per class: block size × breakage (c finite or not), measured on the study's box
 // (L = 0.6 m), scaled with L by a factor measured at L = 3.0 m (CostRates::factor_at_3m). Polyhedron-mode runs are priced at prism rates × polyhedron_factor.
+// A breaking class may carry a table over the cohesion (CostRates::by_cohesion): a weak ice
+// breaks most of its blocks during the release (c = 10 kPa: 76 large blocks -> 364 particles
+// before shearing) and every search reaches farther (L_crit ∝ 1/c), so its runs cost several
+// times one at c = 250 kPa, where the class's rates are measured.
 #include <cstdint>
 #include <map>
 #include <string>
+#include <vector>
 
 #include "rubble/scene_params.hpp"
 
 namespace rubble {
+
+// How a breaking class's cost changes with the cohesion c, at one measured c (L = 0.6 m, the
+// `paper` preset): the factors are ratios to the class at its measured cohesion (250 kPa, where
+// every factor is 1), the growth is absolute. Between two points the model interpolates linearly
+// in ln c; beyond the table it takes the nearer end.
+struct CohesionPoint {
+  double cohesion = 250e3;             // c, Pa
+  double particle_steps_before = 1.0;  // particle-steps before shearing / the class's N0 T_prep / Δt
+  double particles_at_shearing = 1.0;  // particles when shearing starts / N0 (1 at the class's c)
+  double growth_per_metre = 0.0;       // g while shearing at this c, 1/m
+  double ns_before_shearing = 1.0;     // ns per particle-step / the class's, before shearing
+  double ns_shearing = 1.0;            // and while shearing
+};
 
 struct CostRates {
   double porosity = 0.21;              // φ of the packings, 1
@@ -35,7 +53,17 @@ struct CostRates {
   double factor_at_3m = 1.0;
   double packing_steps = 1.0e5;        // steps of the packing procedure
   double ns_packing = 250.0;           // wall ns per particle-step of the packing
+  // Breaking classes: the cost's dependence on c, ascending in c (empty: every c costs as the
+  // class). Physics and ratios, not the machine's rates: kept by rubble-sim calibrate.
+  std::vector<CohesionPoint> by_cohesion;
 };
+
+// The cohesion at which `rubble-sim calibrate` measures the breaking classes, Pa.
+inline constexpr double kCalibrationCohesion = 250e3;
+
+// The table's point at cohesion c (Pa, finite, > 0): interpolated in ln c, clamped at the ends;
+// all factors 1 and the class's growth when the table is empty.
+CohesionPoint at_cohesion(const CostRates& r, double cohesion);
 
 struct CostCalibration {
   std::string host;                    // where it was measured
