@@ -531,7 +531,8 @@ int cmd_calibrate(const std::string& out_arg, double segment) {
     for (const bool breaking : {true, false}) {
       ShearRunParams q = p;
       q.breakage.internal_cohesion = breaking ? kCalibrationCohesion : std::numeric_limits<double>::infinity();
-      fmt::print(stderr, "calibrate: {} blocks, c = {}: shearing to {} m ...\n", size, breaking ? "250 kPa" : "inf",
+      fmt::print(stderr, "calibrate: {} blocks, c = {}: shearing to {} m ...\n", size,
+                 breaking ? fmt::format("{:g} kPa", kCalibrationCohesion / 1e3) : std::string("inf"),
                  segment);
       const ShearRunResult r = run_shear_test(k, q, ShearRunControl{});
       const RunProfile& prof = r.profile;

@@ -67,17 +67,21 @@ double number(const nlohmann::json& j, const char* key, const std::string& where
 
 CohesionPoint at_cohesion(const CostRates& r, double cohesion) {
   const auto& t = r.by_cohesion;
-  if (t.empty()) {
-    CohesionPoint one;
-    one.cohesion = cohesion;
-    one.growth_per_metre = r.growth_per_metre;
-    return one;
+  CohesionPoint one;  // the class itself: every factor 1, its own growth
+  one.cohesion = cohesion;
+  one.growth_per_metre = r.growth_per_metre;
+  if (t.empty() || !(cohesion < kCalibrationCohesion)) return one;
+  // Between the table's last point and the class at its measured cohesion, towards the class.
+  std::vector<CohesionPoint> points(t.begin(), t.end());
+  if (points.back().cohesion < kCalibrationCohesion) {
+    one.cohesion = kCalibrationCohesion;
+    points.push_back(one);
   }
-  if (!(cohesion > t.front().cohesion)) return t.front();
-  if (!(cohesion < t.back().cohesion)) return t.back();
+  if (!(cohesion > points.front().cohesion)) return points.front();
   std::size_t i = 1;
-  while (t[i].cohesion < cohesion) ++i;
-  const CohesionPoint &a = t[i - 1], &b = t[i];
+  while (points[i].cohesion < cohesion) ++i;
+  if (points[i].cohesion == cohesion) return points[i];
+  const CohesionPoint &a = points[i - 1], &b = points[i];
   const double s = std::log(cohesion / a.cohesion) / std::log(b.cohesion / a.cohesion);
   auto mix = [s](double x, double y) { return x + s * (y - x); };
   CohesionPoint m;
@@ -117,7 +121,9 @@ RunCost estimate_run(const ShearRunParams& p, const CostCalibration& c) {
   const Fidelity& f = p.fidelity;
   const double mode_factor = f.mode == "polyhedron" ? c.polyhedron_factor : 1.0;
   // The cohesion's part (1 and the class's growth without a table, or for an intact run).
-  const CohesionPoint q = breaking ? at_cohesion(rates, p.breakage.internal_cohesion) : at_cohesion(rates, 0.0);
+  CohesionPoint q;  // an intact run: no table, no growth
+  q.growth_per_metre = 0.0;
+  if (breaking) q = at_cohesion(rates, p.breakage.internal_cohesion);
   r.particles = blocks_in_box(p.packing, rates.porosity);
   r.particle_steps_before = r.particles * rates.before_shearing_time / dt * q.particle_steps_before;
   // At most 2^generation_limit pieces of a block (a particle breaks while its generation is
@@ -266,7 +272,13 @@ CostCalibration calibration_from_json(const std::string& text, const std::string
 }
 
 CostCalibration read_calibration(const std::string& path) {
-  return calibration_from_json(read_file(path, "cost calibration", ErrorCode::invalid_input), path);
+  CostCalibration c = calibration_from_json(read_file(path, "cost calibration", ErrorCode::invalid_input), path);
+  // A file from before the table over c (or one that dropped it) takes the built-in table: it is
+  // physics and ratios, not the machine's rates, and without it a weak ice is priced as 250 kPa.
+  const CostCalibration builtin = builtin_calibration();
+  for (auto& [key, rates] : c.classes)
+    if (rates.by_cohesion.empty() && builtin.classes.count(key)) rates.by_cohesion = builtin.classes.at(key).by_cohesion;
+  return c;
 }
 
 void write_calibration(const std::string& path, const CostCalibration& c) {

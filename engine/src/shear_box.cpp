@@ -104,7 +104,8 @@ using namespace detail;
 
 namespace {
 // The seven walls of the box, from their rectangles in the box plane (`slab` makes a mode's wall
-// of one): the same layout in both modes. No point lies inside two walls: each flange starts
+// of one): the same layout in both modes. No point of the box plane lies inside two of them
+// (polyhedron mode's front and back walls meet them beyond the specimen's faces): each flange starts
 // where its end wall ends (x = L + w, x = −w), so a block pressed on an end wall near the shear
 // plane, or lying on the shear plane over an end wall's top, meets one wall, not two (flanges
 // that overlapped the end walls pushed with twice the wall's stiffness in those 5 cm). The

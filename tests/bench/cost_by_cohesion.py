@@ -16,14 +16,12 @@ size and cohesion, on the study's box (L = 0.6 m, P = 5.75 kPa, `paper`, one thr
 and prints each point as the calibration file's JSON: the ratios to the 250 kPa segment of the
 same packing, measured in the same way (particle_steps_before, particles_at_shearing,
 ns_before_shearing, ns_shearing) and the effective growth g = 2 (N̄ − N_start) / (N_ref δ_max),
-the growth that gives the measured mean count in the model's N̄ = N (s + g δ / 2). The table
-ends with the class itself at 250 kPa (every ratio 1, the growth of
-engine/presets/cost-calibration.json), so that the model interpolates towards it.
+Above the table's last point the model interpolates towards the class itself at 250 kPa.
 
 Run files and logs go to --out and are reused when present (a second call only prints).
 
   /usr/bin/python3 tests/bench/cost_by_cohesion.py --sim build/rubble-sim --out out/cohesion-cost \\
-      [--sizes small,large] [--seeds small=1,large=1] [--cohesions 10e3,50e3,100e3] \\
+      [--sizes small,large] [--seeds small=3,large=1] [--cohesions 10e3,50e3,100e3] \\
       [--segment 0.02] [--growth-to small=0.1,large=0.4,small@10e3=0.02] [--jobs 2]
 """
 import argparse
@@ -85,7 +83,7 @@ def main():
     ap.add_argument('--out', default='out/cohesion-cost')
     ap.add_argument('--sizes', default='small,large')
     ap.add_argument('--cohesions', default='10e3,50e3,100e3')
-    ap.add_argument('--seeds', default='small=1,large=1', help='packing seed per size')
+    ap.add_argument('--seeds', default='small=3,large=1', help='packing seed per size (the table: 3 and 1)')
     ap.add_argument('--segment', type=float, default=0.02)
     ap.add_argument('--growth-to', default='small=0.1,large=0.4,small@10e3=0.02',
                     help='δ of the growth runs per size (or size@cohesion), m; the study runs to 0.4 m')
@@ -96,9 +94,6 @@ def main():
     cohesions = [float(c) for c in a.cohesions.split(',')]
     growth_to = {k: float(v) for k, v in (kv.split('=') for kv in a.growth_to.split(','))}
     seeds = {k: int(v) for k, v in (kv.split('=') for kv in a.seeds.split(','))}
-    here = os.path.dirname(os.path.abspath(__file__))
-    with open(os.path.join(here, '..', '..', 'engine', 'presets', 'cost-calibration.json')) as f:
-        builtin = json.load(f)['classes']
 
     def delta_of(size, c):
         for key, v in growth_to.items():
@@ -137,6 +132,8 @@ def main():
         ref_h5, ref_log = files[name(size, REFERENCE, 'segment')]
         (rb_s, rb_ns), (_, rs_ns) = profile(ref_log)
         ref_start = counts(ref_h5)[0]
+        with h5py.File(ref_h5, 'r') as f:
+            n0 = int(f['summary'].attrs['initial_particles'])  # the model's N0: its counts are per block
         points = []
         print(f'{size} blocks (c = 250 kPa segment: {ref_start} particles at shearing, '
               f'{rb_ns:.1f} / {rs_ns:.1f} ns per particle-step before / while shearing)')
@@ -151,19 +148,16 @@ def main():
             g_h5, g_log = files[name(size, c, 'growth')]
             (g_b_s, g_b_ns), _ = profile(g_log)
             g_start, g_mean, _, g_delta = counts(g_h5)
-            growth = max(0.0, 2.0 * (g_mean - g_start) / (ref_start * g_delta))
+            growth = max(0.0, 2.0 * (g_mean - g_start) / (n0 * g_delta))
             p = {'cohesion': c,
                  'particle_steps_before': round((g_b_s / g_b_ns) / (rb_s / rb_ns), 4),
-                 'particles_at_shearing': round(g_start / ref_start, 4),
+                 'particles_at_shearing': round(g_start / n0, 4),
                  'growth_per_metre': round(growth, 3),
                  'ns_before_shearing': round(b_ns / rb_ns, 4),
                  'ns_shearing': round(s_ns / rs_ns, 4)}
             points.append(p)
             print(f'  {c / 1e3:7g} {p["particle_steps_before"]:9.3f} {p["particles_at_shearing"]:8.3f} '
                   f'{p["ns_before_shearing"]:9.3f} {p["ns_shearing"]:8.3f} {g_mean:8.1f} {g_delta:7.3g} {growth:7.3f}')
-        points.append({'cohesion': REFERENCE, 'particle_steps_before': 1.0, 'particles_at_shearing': 1.0,
-                       'growth_per_metre': builtin[f'{size}/breaking']['growth_per_metre'],
-                       'ns_before_shearing': 1.0, 'ns_shearing': 1.0})
         table[f'{size}/breaking'] = points
     print(json.dumps(table, indent=2))
 

@@ -127,6 +127,25 @@ TEST(CostModel, CohesionTableScalesABreakingRunAndInterpolatesInLogC) {
   // An intact run ignores its breaking class's table.
   EXPECT_DOUBLE_EQ(estimate_run(run("[box]\nlength = 0.6\n"), c).core_seconds(),
                    estimate_run(run("[box]\nlength = 0.6\n"), plain).core_seconds());
+  // At a point of the table: that point exactly.
+  EXPECT_EQ(at_cohesion(b, 10e3).ns_shearing, 2.0);
+  // Without the class's own point the table ends towards the class at 250 kPa.
+  CostRates shorter = b;
+  shorter.by_cohesion.pop_back();
+  EXPECT_NEAR(at_cohesion(shorter, 50e3).ns_shearing, 1.5, 1e-12);
+  EXPECT_EQ(at_cohesion(shorter, 300e3).ns_shearing, 1.0);
+  // A calibration file without tables (written before them) takes the built-in ones.
+  {
+    CostCalibration old = c;
+    for (auto& [key, rates] : old.classes) rates.by_cohesion.clear();
+    const std::string path = (std::filesystem::temp_directory_path() / "rubble-test-cost-old.json").string();
+    write_calibration(path, old);
+    const CostCalibration read = read_calibration(path);
+    std::filesystem::remove(path);
+    EXPECT_EQ(read.classes.at("small/breaking").by_cohesion.size(),
+              builtin_calibration().classes.at("small/breaking").by_cohesion.size());
+    EXPECT_FALSE(read.classes.at("small/breaking").by_cohesion.empty());
+  }
   // The table survives JSON; a table out of order is refused with the field named.
   const CostCalibration back = calibration_from_json(to_json(c), "mem");
   ASSERT_EQ(back.classes.at("small/breaking").by_cohesion.size(), 2U);

@@ -15,7 +15,7 @@
 // Rates come per class: block size × breakage (c finite or not), measured on the study's box
 // (L = 0.6 m), scaled with L by a factor measured at L = 3.0 m (CostRates::factor_at_3m). Polyhedron-mode runs are priced at prism rates × polyhedron_factor.
 // A breaking class may carry a table over the cohesion (CostRates::by_cohesion): a weak ice
-// breaks most of its blocks during the release (c = 10 kPa: 76 large blocks -> 364 particles
+// breaks most of its blocks during the release (c = 10 kPa: 76 large blocks -> 386 particles
 // before shearing) and every search reaches farther (L_crit ∝ 1/c), so its runs cost several
 // times one at c = 250 kPa, where the class's rates are measured.
 #include <cstdint>
@@ -61,8 +61,10 @@ struct CostRates {
 // The cohesion at which `rubble-sim calibrate` measures the breaking classes, Pa.
 inline constexpr double kCalibrationCohesion = 250e3;
 
-// The table's point at cohesion c (Pa, finite, > 0): interpolated in ln c, clamped at the ends;
-// all factors 1 and the class's growth when the table is empty.
+// The table's point at cohesion c (Pa, finite, > 0): interpolated in ln c between the table's
+// points and, above its last, the class itself at kCalibrationCohesion; the first point below
+// the table; the class itself (all factors 1, its growth) at and above kCalibrationCohesion or
+// without a table.
 CohesionPoint at_cohesion(const CostRates& r, double cohesion);
 
 struct CostCalibration {
@@ -119,6 +121,7 @@ int available_cores() noexcept;
 // and the field for a malformed calibration.
 std::string to_json(const CostCalibration& c);
 CostCalibration calibration_from_json(const std::string& text, const std::string& source);
+// A file's breaking class without a table over c takes the built-in one.
 CostCalibration read_calibration(const std::string& path);
 void write_calibration(const std::string& path, const CostCalibration& c);  // atomically
 // The calibration measured on the development machine (engine/presets/cost-calibration.json,
