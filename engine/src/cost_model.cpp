@@ -120,10 +120,8 @@ RunCost estimate_run(const ShearRunParams& p, const CostCalibration& c) {
                 ErrorSubject{"fidelity.time_step", fmt::format("{}", dt), "s"});
   const Fidelity& f = p.fidelity;
   const double mode_factor = f.mode == "polyhedron" ? c.polyhedron_factor : 1.0;
-  // The cohesion's part (1 and the class's growth without a table, or for an intact run).
-  CohesionPoint q;  // an intact run: no table, no growth
-  q.growth_per_metre = 0.0;
-  if (breaking) q = at_cohesion(rates, p.breakage.internal_cohesion);
+  // The cohesion's part; an intact run: every factor 1, no growth.
+  const CohesionPoint q = breaking ? at_cohesion(rates, p.breakage.internal_cohesion) : CohesionPoint{};
   r.particles = blocks_in_box(p.packing, rates.porosity);
   r.particle_steps_before = r.particles * rates.before_shearing_time / dt * q.particle_steps_before;
   // At most 2^generation_limit pieces of a block (a particle breaks while its generation is

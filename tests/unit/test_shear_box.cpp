@@ -548,7 +548,7 @@ TEST(ShearBoxWalls, NoPointIsInsideTwoWallsAndTheFlangesAreAsLongAsTheBox) {
 
 // A run to 6 mm and a run to 10 mm are the same run up to 6 mm, bit for bit: the preparation
 // and the samples do not depend on δ_max (they did while the flanges were δ_max long).
-TEST_F(ShearBox, TheRunToHalfTheDisplacementIsTheSameRunThatFar) {
+TEST_F(ShearBox, TheShorterRunIsTheSameRunThatFar) {
   ShearRunParams r = run_params();
   r.breakage.internal_cohesion = 50.0e3;  // breaks during the preparation: a sensitive probe
   r.fidelity.max_shear_displacement = 0.006;  // three samples of 2 mm

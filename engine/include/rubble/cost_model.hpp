@@ -30,7 +30,7 @@ namespace rubble {
 // How a breaking class's cost changes with the cohesion c, at one measured c (L = 0.6 m, the
 // `paper` preset): the factors are ratios to the class at its measured cohesion (250 kPa, where
 // every factor is 1), the growth is absolute. Between two points the model interpolates linearly
-// in ln c; beyond the table it takes the nearer end.
+// in ln c (see at_cohesion).
 struct CohesionPoint {
   double cohesion = 250e3;             // c, Pa
   double particle_steps_before = 1.0;  // particle-steps before shearing / the class's N0 T_prep / Δt

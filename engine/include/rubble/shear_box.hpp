@@ -93,7 +93,8 @@ struct ShearBoxWalls {
   double top = 0.0;  // y of the walls' top, m
 };
 // All walls driven (zero velocity) so that packing can vibrate them. The flanges are as long as
-// the box (any δ_max < L) and start beyond the end walls: no point is inside two walls.
+// the box (any δ_max < L) and start beyond the end walls: no point of the box plane is inside
+// two walls.
 ShearBoxWalls add_shear_box(PrismWorld& world, double length, double height, double top);
 // The same box in polyhedron mode: every wall extruded beyond both faces of the specimen, and a
 // front and a back wall at z = 0 and z = `thickness` (the pseudo-2D box of the study).
