@@ -207,9 +207,9 @@ void print_summary(const ShearRunSummary& s, const std::string& preset, double w
              "step {:.3e} s), {} splits refused for the step\n",
              s.fragment_time_step, b.mass_scaled_fragments, b.added_mass, b.time_step_reductions,
              b.smallest_time_step, b.refused_time_step);
-  fmt::print("  fragments not made   {} particles failed with every admissible plane refused ({} sliver lines "
-             "skipped)\n",
-             b.refused_failures, b.sliver_planes);
+  fmt::print("  fragments not made   {} particles failed with every admissible plane refused ({} planes refused; "
+             "{} failing lines were slivers, no candidates)\n",
+             b.refused_failures, b.refused_planes, b.sliver_planes);
   fmt::print("  dilation             {:.3e} m (lid at {:.4f} m after consolidation)\n", s.dilation,
              s.lid_height_consolidated);
   fmt::print("  time step            {:.3e} s (critical {:.3e} s)\n", s.time_step, s.critical_time_step);

@@ -460,8 +460,17 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   for (const Failing& cand : failing) {
     const Load& o = loads[static_cast<std::size_t>(cand.load)];
     auto parts = split_polygon(omega, o.point, cand.end, min_area);
-    if (!parts || polygon_width(parts->first) < min_width || polygon_width(parts->second) < min_width ||
-        (admissible && !admissible(parts->first, parts->second))) {
+    // The filter let a borderline line through; the exact split decides. A part too small or
+    // too thin makes the line a sliver after all (no candidate, like the filter's slivers); a
+    // split that is degenerate for another reason, or that the caller refuses, is a refusal.
+    const bool sliver =
+        parts ? polygon_width(parts->first) < min_width || polygon_width(parts->second) < min_width
+              : split_polygon(omega, o.point, cand.end, 0.0).has_value();  // valid but for its area
+    if (sliver) {
+      ++out.slivers;
+      continue;
+    }
+    if (!parts || (admissible && !admissible(parts->first, parts->second))) {
       ++out.rejected;
       continue;
     }

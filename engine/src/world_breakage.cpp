@@ -126,7 +126,7 @@ void World<Mode>::breakage_pass() {
     if (r.rejected > 0) refused.fetch_add(static_cast<std::uint64_t>(r.rejected), relaxed);
     if (dt_refusals > 0) refused_dt.fetch_add(dt_refusals, relaxed);
     if (r.slivers > 0) slivers.fetch_add(static_cast<std::uint64_t>(r.slivers), relaxed);
-    if (r.best || r.admissible_failing > 0) {
+    if (r.best || r.rejected > 0) {  // (no best and no refusal: every failing line was a sliver)
       Failure f{i, std::move(r), -1, -1};
       if (f.search.best) {
         const ContactPair<Mode>& cp = pairs_[static_cast<std::size_t>(f.search.best->contact)];

@@ -604,6 +604,47 @@ BruteForce brute_force(const ConvexPolygon& omega, double t, const std::vector<L
   return out;
 }
 
+// A sliver is a sliver whether the search's floating-point filter drops the line or the exact
+// split of a borderline line that passed the filter finds the thin part: either way the line is
+// no candidate and nothing was refused (the World counts a particle as "failed but left whole"
+// only for refusals). A 60 x 40 mm block, mesh spacing w / 3 = 20 mm; O at (10, -20) mm pushed
+// up by 480 N, balanced by a load inside the block (no origin) that every other line leaves on
+// the side of O's part or that makes the line compressive. Only the vertical line O -> (10, 20) mm
+// fails (pure shear 480 N over 40 x 40 mm: 300 kPa > c), and it cuts a 20 mm strip. With the
+// minimum width 1e-7 above 20 mm the filter (which lets values within 1e-6 through) passes it and
+// the exact split decides; with 1e-5 above, the filter drops it; 1e-5 below, it is the plane.
+TEST(FailurePlane, ALineThatTheExactSplitFindsToCutASliverIsASliverNotARefusal) {
+  const ConvexPolygon r = ConvexPolygon::rectangle(kW, kH);
+  const double strip = 0.02;
+  std::vector<Load> loads = {{{kW / 2 - strip, -kH / 2}, {0.0, 480.0}, 0},
+                             {{-0.005, 0.015}, {0.0, -480.0}, 1}};
+  loads[1].origin = false;
+  const BreakageParams p = params(1.0 / 3.0);
+  const Vec2 top(kW / 2 - strip, kH / 2);
+  ASSERT_GT(evaluate_candidate(loads, 0, top, -1, kT, p).failure, 0.0);  // the strip's side
+  auto with_min_width = [&](double min_width) {
+    return find_failure_plane(r, kT, loads, p, {}, min_width / p.min_fragment_width_fraction);
+  };
+  const FailureSearch admitted = with_min_width(strip * (1.0 - 1e-5));
+  ASSERT_TRUE(admitted.best.has_value());
+  EXPECT_NEAR((admitted.best->end - top).norm(), 0.0, 1e-12);
+  EXPECT_EQ(admitted.admissible_failing, 1);  // the only failing line
+  EXPECT_EQ(admitted.slivers, 0);
+
+  const FailureSearch filtered = with_min_width(strip * (1.0 + 1e-5));
+  EXPECT_FALSE(filtered.best.has_value());
+  EXPECT_EQ(filtered.slivers, 1);
+  EXPECT_EQ(filtered.admissible_failing, 0);
+  EXPECT_EQ(filtered.rejected, 0);
+
+  const FailureSearch exact = with_min_width(strip * (1.0 + 1e-7));
+  EXPECT_FALSE(exact.best.has_value());
+  EXPECT_EQ(exact.admissible_failing, 1);  // it passed the filter ...
+  EXPECT_EQ(exact.slivers, 1);             // ... and the exact split found the sliver
+  EXPECT_EQ(exact.rejected, 0);            // not a refused plane
+  EXPECT_GE(exact.max_failure, admitted.best->failure);
+}
+
 // Slivers are not admissible, and admissibility comes before F
 // (docs/model.md, "Admissibility and splitting"): a load pair near a corner chips a tiny corner at
 // the highest F, and the particle breaks on its most critical admissible plane instead, however

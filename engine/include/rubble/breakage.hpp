@@ -151,11 +151,14 @@ struct FailureSearch {
   double max_failure = -std::numeric_limits<double>::infinity();
   long evaluated = 0;  // candidate lines whose stresses were computed
   long skipped = 0;    // lines skipped as too short, along the boundary, or by the force bound
-  long slivers = 0;    // failing lines dropped by the sliver filter (not admissible)
+  // Failing lines that cut a sliver (not admissible): dropped by the filter, or found by the
+  // exact split of a borderline line that passed it (a part too small or too thin).
+  long slivers = 0;
   long admissible_failing = 0;  // failing lines that passed the sliver filter
-  // Of those, the ones refused by the exact split (a degenerate or borderline-sliver part) or
-  // the caller's predicate before `best` was found. best is empty while admissible_failing > 0
-  // only when every one was refused.
+  // Of those, the admissible planes refused before `best` was found: a split degenerate for
+  // another reason than a sliver's, or refused by the caller's predicate. A particle with no
+  // `best` and rejected > 0 failed but was left whole; with rejected == 0 every failing line
+  // was a sliver, and by the model's rule it did not fail.
   long rejected = 0;
 };
 
