@@ -100,15 +100,22 @@ struct Failing {
   Vec2 end;
 };
 
-// The two parts of a convex polygon cut by the infinite line through a and b, measured in plain
-// floating point (no polygon is built): the sliver test of a failing line. It is a filter only;
-// split_polygon (exact signs) decides, so borderline values pass to it.
-struct CutMeasure {
-  double area[2] = {0.0, 0.0};   // left, right of a -> b, m^2
-  double width[2] = {0.0, 0.0};  // smallest width of each part, m
-};
+// Whether a ring's smallest width (the least extent across any edge's normal) is below `limit`,
+// m: stops at the first edge across which the ring is thinner.
+bool ring_thinner_than(const Vec2* v, int n, double limit) {
+  for (int k = 0; k < n; ++k) {
+    const Vec2 e = v[(k + 1) % n] - v[k];
+    const double len = e.norm();
+    if (!(len > 0.0)) continue;
+    const double bound = limit * len;
+    double extent = 0.0;
+    for (int q = 0; q < n; ++q) extent = std::max(extent, std::abs(cross(e, v[q] - v[k])));
+    if (extent < bound) return true;
+  }
+  return false;
+}
 
-// Smallest width of a convex ring (the least extent across any edge's normal), m.
+// Smallest width of a convex ring, m.
 double ring_width(const Vec2* v, int n) {
   double width = std::numeric_limits<double>::infinity();
   for (int k = 0; k < n; ++k) {
@@ -128,7 +135,14 @@ double ring_area(const Vec2* v, int n) {
   return 0.5 * twice;
 }
 
-CutMeasure measure_cut(const ConvexPolygon& omega, const Vec2& a, const Vec2& b) {
+// The sliver test of a failing line: whether one of the two parts of a convex polygon cut by the
+// infinite line through a and b has an area below `min_area` (m^2) or is narrower than
+// `min_width` (m), measured in plain floating point (no polygon is built). It is a filter only
+// (the thresholds are a hair below the model's): split_polygon, with exact signs, decides on the
+// lines it passes. The areas first: most failing lines are corner chips, slivers by area, and
+// need no widths.
+bool cuts_sliver(const ConvexPolygon& omega, const Vec2& a, const Vec2& b, double min_area,
+                 double min_width) {
   const Vec2 d = b - a;
   const int n = omega.size();
   std::array<Vec2, 2 * kMaxPolygonVertices + 2> left, right;  // (Eigen: not zeroed)
@@ -144,10 +158,9 @@ CutMeasure measure_cut(const ConvexPolygon& omega, const Vec2& a, const Vec2& b)
       right[static_cast<std::size_t>(nr++)] = x;
     }
   }
-  CutMeasure m;
-  if (nl >= 3) m.area[0] = ring_area(left.data(), nl), m.width[0] = ring_width(left.data(), nl);
-  if (nr >= 3) m.area[1] = ring_area(right.data(), nr), m.width[1] = ring_width(right.data(), nr);
-  return m;
+  if (nl < 3 || nr < 3) return 0.0 < min_area || 0.0 < min_width;  // a part without area or width
+  if (ring_area(left.data(), nl) < min_area || ring_area(right.data(), nr) < min_area) return true;
+  return ring_thinner_than(left.data(), nl, min_width) || ring_thinner_than(right.data(), nr, min_width);
 }
 
 // One edge of Omega as the search walks its mesh points on the fly (the same points, in the same
@@ -426,9 +439,7 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
             // Admissibility before F: a line that would cut a sliver (too small, or too thin to
             // stay a body of its own under contact overlaps) is no candidate at all.
             if (sliver_filter < 0.0) sliver_thresholds();
-            const CutMeasure cut = measure_cut(omega, o, kj);
-            if (std::min(cut.area[0], cut.area[1]) < sliver_filter ||
-                std::min(cut.width[0], cut.width[1]) < width_filter) {
+            if (cuts_sliver(omega, o, kj, sliver_filter, width_filter)) {
               ++out.slivers;
             } else {
               failing.push_back(

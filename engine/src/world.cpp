@@ -614,6 +614,8 @@ void World<Mode>::accumulate_forces() {
     return;
   }
   ensure_pair_index();
+  const bool loads = breakage_.enabled();
+  if (loads) load_sum_.resize(static_cast<std::size_t>(n));
   // Each particle sums its own pairs in pair order: the same additions, in the same order, as
   // one pass over the pair list (force_[p.i] -= f, force_[p.j] += f), on any number of threads.
   parallel_for(n, params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
@@ -621,11 +623,17 @@ void World<Mode>::accumulate_forces() {
     Vec f_sum = Mode::zero();
     typename Mode::Torque t_sum = Mode::no_torque();
     PairSummary s{0.0, -1, 0};
+    double magnitude = 0.0;
+    int contacts = 0;
     for (std::uint32_t q = pair_start_[i]; q < pair_start_[i + 1]; ++q) {
       const std::uint32_t k = pair_list_[q];
       const ContactPair<Mode>& p = pairs_[k];
       if (!p.active) continue;
       const Vec& f = p.force;
+      if (loads) {
+        magnitude += f.norm();
+        ++contacts;
+      }
       if (p.i == i) {
         f_sum -= f;
         t_sum -= Mode::moment(p.point - position_[i], f);
@@ -640,6 +648,7 @@ void World<Mode>::accumulate_forces() {
         t_sum += Mode::moment(p.point - position_[i], f);
       }
     }
+    if (loads) load_sum_[i] = {f_sum, magnitude, contacts};
     if (c > 0.0) {
       f_sum -= (c * mass_[i]) * velocity_[i];
       t_sum -= Mode::damping_torque(c, inertia_[i], orientation_[i], angular_velocity_[i]);
@@ -693,6 +702,8 @@ void World<Mode>::accumulate_forces_serial() {
   double depth = 0.0;
   int active = 0;
   deepest_pair_ = -1;
+  const bool loads = breakage_.enabled();
+  if (loads) load_sum_.assign(n, LoadSum{Mode::zero(), 0.0, 0});
   for (std::size_t k = 0; k < pairs_.size(); ++k) {
     const ContactPair<Mode>& p = pairs_[k];
     if (!p.active) continue;
@@ -704,6 +715,11 @@ void World<Mode>::accumulate_forces_serial() {
     const Vec& f = p.force;
     force_[p.i] -= f;
     torque_[p.i] -= Mode::moment(p.point - position_[p.i], f);
+    const double magnitude = loads ? f.norm() : 0.0;
+    if (loads) {
+      load_sum_[p.i].magnitude += magnitude;
+      ++load_sum_[p.i].contacts;
+    }
     if (p.with_boundary()) {
       Boundary<Mode>& b = boundaries_[p.boundary()];
       b.contact_force += f;
@@ -712,10 +728,17 @@ void World<Mode>::accumulate_forces_serial() {
     } else {
       force_[p.j] += f;
       torque_[p.j] += Mode::moment(p.point - position_[p.j], f);
+      if (loads) {
+        load_sum_[p.j].magnitude += magnitude;
+        ++load_sum_[p.j].contacts;
+      }
     }
   }
   max_depth_ = depth;
   active_contacts_ = active;
+  if (loads) {
+    for (std::size_t i = 0; i < n; ++i) load_sum_[i].resultant = force_[i];  // (before damping)
+  }
   if (params_.global_damping > 0.0) {
     const double c = params_.global_damping;
     for (std::size_t i = 0; i < n; ++i) {
@@ -803,7 +826,7 @@ std::size_t World<Mode>::memory_bytes() const {
          bytes_of(body_shape_) + bytes_of(world_shape_) + bytes_of(box_) + bytes_of(ref_position_) +
          bytes_of(ref_orientation_) + bytes_of(id_) + bytes_of(generation_) + bytes_of(pairs_) +
          bytes_of(pairs_scratch_) + bytes_of(pair_start_) + bytes_of(pair_list_) + bytes_of(pair_fill_) +
-         bytes_of(boundary_pairs_) + bytes_of(pair_summary_) + bytes_of(check_skip_) + bytes_of(energy_scratch_) +
+         bytes_of(boundary_pairs_) + bytes_of(pair_summary_) + bytes_of(load_sum_) + bytes_of(check_skip_) + bytes_of(energy_scratch_) +
          grid_.memory_bytes();
 }
 

@@ -52,31 +52,13 @@ void World<Mode>::breakage_pass() {
   // the common case takes no locked instruction.
   std::atomic<std::uint64_t> candidates{0}, refused{0}, refused_dt{0}, slivers{0};
   constexpr auto relaxed = std::memory_order_relaxed;
-  // sqrt(1 + mu^2) / c of longest_failing_line, raised by 1e-6 (its own rounding is ~1e-15).
-  const double mu = breakage_.internal_friction, coh = breakage_.internal_cohesion;
-  const double loose_factor = coh > 0.0 ? (1.0 + 1e-6) * std::sqrt(1.0 + mu * mu) / coh
-                                        : std::numeric_limits<double>::infinity();
+  // The force sum of this step counted each particle's contacts and summed their loads.
+  if (load_sum_.size() != n) accumulate_forces();
   // The search is the expensive part of breakage: parallel from fewer particles than the rest.
   parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
     const auto i = static_cast<std::uint32_t>(ii);
-    // The particle's active contacts, in pair order, from its part of the pair index: counted
-    // in the same pass as the first force bound's sums.
-    const std::uint32_t begin = pair_start_[i], end = pair_start_[i + 1];
-    // The force bound first, straight from the pair records: most particles of a bed carry
-    // far too little to fail on any line, and are done with here. First without a square root:
-    // |f| <= |f_x| + |f_y| (+ |f_z|), so this bound is at least the exact one below (widened
-    // against rounding by loose_factor) and proves what it would, for additions only.
-    int contacts = 0;
-    double sum1 = 0.0;
-    Vec resultant1 = Mode::zero();
-    for (std::uint32_t q = begin; q < end; ++q) {
-      const ContactPair<Mode>& p = pairs_[pair_list_[q]];
-      if (!p.active) continue;
-      ++contacts;
-      sum1 += p.force.template lpNorm<1>();
-      resultant1 += p.i == i ? Vec(-p.force) : p.force;
-    }
-    if (contacts < 2) {
+    const LoadSum& sum = load_sum_[i];
+    if (sum.contacts < 2) {
       check_skip_[i] = 1;
       return;
     }
@@ -85,25 +67,20 @@ void World<Mode>::breakage_pass() {
       return;
     }
     check_skip_[i] = 0;
+    // The force bound first, from the force sum's totals (the same additions, in pair order, as
+    // a pass over the particle's pairs): most particles of a bed carry far too little to fail on
+    // any line, and are done with here without reading their pairs.
     const double min_line = breakage_.min_line_fraction * longest_edge_[i];
-    if (0.5 * (sum1 + resultant1.template lpNorm<1>()) * loose_factor < min_line * thickness_[i]) return;
-    // The exact bound, gathering the loads on the way (the pair stores the force on j; particle
-    // i of the pair feels the opposite).
+    if (longest_failing_line(sum.magnitude, sum.resultant.norm(), thickness_[i], breakage_) < min_line) return;
+    // The loads, from the particle's active pairs in pair order (the pair stores the force on j;
+    // particle i of the pair feels the opposite).
     thread_local std::vector<typename Mode::Load> loads;
     loads.clear();
-    {
-      double sum = 0.0;
-      Vec resultant = Mode::zero();
-      for (std::uint32_t q = begin; q < end; ++q) {
-        const std::uint32_t k = pair_list_[q];
-        const ContactPair<Mode>& p = pairs_[k];
-        if (!p.active) continue;
-        const Vec f = p.i == i ? Vec(-p.force) : p.force;
-        sum += p.force.norm();
-        resultant += f;
-        loads.push_back({p.point, f, static_cast<int>(k)});
-      }
-      if (longest_failing_line(sum, resultant.norm(), thickness_[i], breakage_) < min_line) return;
+    for (std::uint32_t q = pair_start_[i]; q < pair_start_[i + 1]; ++q) {
+      const std::uint32_t k = pair_list_[q];
+      const ContactPair<Mode>& p = pairs_[k];
+      if (!p.active) continue;
+      loads.push_back({p.point, p.i == i ? Vec(-p.force) : p.force, static_cast<int>(k)});
     }
     std::uint64_t dt_refusals = 0;
     const double t = thickness_[i];

@@ -342,6 +342,15 @@ class World {
     int active;
   };
   std::vector<PairSummary> pair_summary_;
+  // Per particle, from the force sum when breakage is on: its active contacts, the sum of their
+  // force magnitudes and their resultant, each added in pair order (the breakage check's force
+  // bound, which clears most particles without reading their pairs).
+  struct LoadSum {
+    Vec resultant;
+    double magnitude;
+    int contacts;
+  };
+  std::vector<LoadSum> load_sum_;
   mutable std::vector<double> energy_scratch_;  // kinetic_energy(): one term per particle
   // Per particle, from the breakage check: 0 checked, 1 too few contacts, 2 generation limit.
   std::vector<unsigned char> check_skip_;
