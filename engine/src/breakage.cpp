@@ -163,6 +163,38 @@ bool cuts_sliver(const ConvexPolygon& omega, const Vec2& a, const Vec2& b, doubl
   return ring_thinner_than(left.data(), nl, min_width) || ring_thinner_than(right.data(), nr, min_width);
 }
 
+// The corner rule (docs/model.md, "Admissibility and splitting"). A line through O and a point
+// K = V + s b of edge B, at distance s from B's vertex V, that crosses the edge A on the other
+// side of V at O' = V + x a (a, b unit vectors from V along A and B, theta the angle between
+// them) cuts off the triangle V O' K, whose smallest width is at most its altitude from O',
+// x sin(theta), and whose area is x s sin(theta) / 2. With O at (p, delta) in the frame of A
+// (delta its distance from A's line, into Omega), x(s) = s q / (s sin(theta) - delta),
+// q = p sin(theta) - delta cos(theta), for s sin(theta) > delta: x is monotonic in s, and the
+// area s^2 q sin(theta) / (2 (s sin(theta) - delta)) has no maximum inside [s_a, s_b]. So if
+// x lies on A at both ends, every line to the points of B between s_a and s_b crosses A, and
+// if x sin(theta) is below the minimum width at both ends, or the area at both ends below the minimum
+// area, every one of them cuts a sliver (with margins far above the rounding of these few
+// operations and of the exact split's snapping, 1e-9 of the perimeter).
+// v: the corner V; a, b: unit vectors from V along A and B; a_len: |A|, m; delta: O's distance
+// from A's line, into Omega, m; [s_a, s_b]: the points' distances from V along B, m, s_a > 0.
+bool corner_rule(const Vec2& v, const Vec2& a, double a_len, const Vec2& b, double delta,
+                 const Vec2& o, double s_a, double s_b, double min_area, double min_width) {
+  const double sin_t = std::abs(cross(a, b)), cos_t = a.dot(b);
+  if (!(sin_t > 1e-6) || !(s_a > 0.0) || !(s_b >= s_a)) return false;
+  const double p_along = (o - v).dot(a);
+  const double q = p_along * sin_t - delta * cos_t;
+  const double rise = s_a * sin_t - delta;  // K's height above A's line less O's, at s_a
+  if (!(q > 0.0) || !(rise > 1e-6 * s_a * sin_t)) return false;
+  // x(s) is monotonic (decreasing for delta > 0, increasing for a point a hair outside A's
+  // line), so its largest value is at one end.
+  const double x_a = s_a * q / rise, x_b = s_b * q / (s_b * sin_t - delta);
+  const double x_max = std::max(x_a, x_b);
+  if (!(x_max <= (1.0 - 1e-6) * a_len)) return false;  // O' on A, short of its far end
+  if (x_max * sin_t < (1.0 - 1e-5) * min_width) return true;
+  const double area_a = 0.5 * x_a * s_a * sin_t, area_b = 0.5 * x_b * s_b * sin_t;
+  return std::max(area_a, area_b) < (1.0 - 1e-5) * min_area;
+}
+
 // One edge of Omega as the search walks its mesh points on the fly (the same points, in the same
 // order and bit for bit, as boundary_mesh).
 struct MeshEdge {  // trivial: the search fills the edges it uses, nothing is zeroed per call
@@ -182,6 +214,26 @@ constexpr std::size_t kStackLoads = 32;
 }  // namespace
 
 double polygon_width(const ConvexPolygon& p) { return ring_width(p.begin(), p.size()); }
+
+bool corner_cut_is_sliver(const ConvexPolygon& omega, const Vec2& o, int edge, double s_a, double s_b,
+                          double min_area, double min_width) {
+  const int n = omega.size();
+  if (n < 3 || edge < 0 || edge >= n) {
+    throw Error(ErrorCode::invalid_input, fmt::format("edge {} is outside [0, {})", edge, n));
+  }
+  const Vec2 start = omega[edge], end = omega[(edge + 1) % n];
+  const double len = (end - start).norm();
+  if (!(len > 0.0) || !(s_a > 0.0) || !(s_b < len)) return false;
+  const Vec2 b = (end - start) / len;
+  const Vec2 prev = omega[(edge + n - 1) % n], next = omega[(edge + 2) % n];
+  const double prev_len = (start - prev).norm(), next_len = (next - end).norm();
+  return (prev_len > 0.0 && corner_rule(start, (prev - start) / prev_len, prev_len, b,
+                                        cross(start - prev, o - prev) / prev_len, o, s_a, s_b,
+                                        min_area, min_width)) ||
+         (next_len > 0.0 && corner_rule(end, (next - end) / next_len, next_len, Vec2(-b),
+                                        cross(next - end, o - end) / next_len, o, len - s_b,
+                                        len - s_a, min_area, min_width));
+}
 
 std::vector<Vec2> boundary_mesh(const ConvexPolygon& omega, double spacing) {
   std::vector<Vec2> pts;
@@ -324,6 +376,28 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
   Vec2 top_f(0.0, 0.0), top_d(0.0, 0.0);
   int top_side = 0;
   const double fail_g = c * thickness * (1.0 - 1e-9);
+  // The corner rule for points m_a .. m_b of edge k (interior points, 1 <= m_a <= m_b < parts),
+  // tried at both of its ends (corner_cut_is_sliver, with the edges' lengths and O's distances
+  // from their lines already at hand).
+  auto corner_slivers = [&](int k, const Vec2& o, long m_a, long m_b) {
+    if (sliver_filter < 0.0) sliver_thresholds();
+    const MeshEdge& e = edges[static_cast<std::size_t>(k)];
+    if (!(e.len > 0.0)) return false;
+    const double s_m_a = static_cast<double>(m_a) * e.step * e.len;
+    const double s_m_b = static_cast<double>(m_b) * e.step * e.len;
+    const int kp = k == 0 ? ne - 1 : k - 1, kn = k + 1 == ne ? 0 : k + 1;
+    const MeshEdge& prev = edges[static_cast<std::size_t>(kp)];
+    const MeshEdge& next = edges[static_cast<std::size_t>(kn)];
+    const Vec2 b = e.along / e.len;
+    return (prev.len > 0.0 &&
+            corner_rule(e.start, Vec2(-prev.along / prev.len), prev.len, b,
+                        h_edge[static_cast<std::size_t>(kp)] / prev.len, o, s_m_a, s_m_b, min_area,
+                        min_width)) ||
+           (next.len > 0.0 &&
+            corner_rule(next.start, next.along / next.len, next.len, Vec2(-b),
+                        h_edge[static_cast<std::size_t>(kn)] / next.len, o, e.len - s_m_b,
+                        e.len - s_m_a, min_area, min_width));
+  };
   for (std::size_t i = 0; i < n; ++i) {
     if (!loads[i].origin) continue;
     const Vec2 o = loads[i].point;
@@ -382,6 +456,18 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
         if (s_hi < -margin || s_lo > parts + margin) continue;
         m_lo = std::max(m_lo, static_cast<long>(std::ceil(std::max(s_lo - margin, -1.0))));
         m_hi = std::min(m_hi, static_cast<long>(std::floor(std::min(s_hi + margin, parts + 1.0))));
+      }
+      // The corner rule: the lines to this edge's interior points that are proven to cut a
+      // sliver off one of its corners are not evaluated (admissibility before F).
+      if (m_hi >= std::max(m_lo, 1L) && corner_slivers(k, o, std::max(m_lo, 1L), m_hi)) {
+        for (long m = std::max(m_lo, 1L); m <= m_hi; ++m) {  // (counted as the loop below would)
+          const Vec2 kj = mesh_point(e.start, e.along, m, e.step);
+          const double dx = kj.x() - o.x(), dy = kj.y() - o.y();
+          const double len2 = dx * dx + dy * dy;
+          out.corner_slivers += len2 >= min_line2 && len2 <= l_crit2;
+        }
+        if (m_lo > 0) continue;
+        m_hi = 0;  // the start vertex only
       }
       for (long m = m_lo; m <= m_hi; ++m) {
         if (m == 0 && on_prev) continue;

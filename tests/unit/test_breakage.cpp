@@ -659,10 +659,11 @@ TEST(FailurePlane, AParticleWhoseMostCriticalPlaneIsASliverBreaksOnItsMostCritic
   const FailureSearch s = find_failure_plane(r, kT, loads, p);
   ASSERT_TRUE(s.best.has_value());
   ASSERT_TRUE(s.fragments.has_value());
-  // Many failing lines cut slivers, among them the most critical one (max_failure > best F),
-  // more than the 64 planes that the search used to try before giving up.
-  EXPECT_GT(s.slivers, 64);
-  EXPECT_LT(s.best->failure, s.max_failure);
+  // Many lines cut slivers, more than the 64 failing planes that the search used to try before
+  // giving up: most are proven slivers by the corner rule and not evaluated, the others fail and
+  // are dropped by the sliver filter. (The brute force below finds a sliver of larger F.)
+  EXPECT_GT(s.slivers + s.corner_slivers, 64);
+  EXPECT_GT(s.corner_slivers, 0);
   EXPECT_GE(s.best->failure, 0.0);
   EXPECT_EQ(s.rejected, 0);  // the filter left nothing for the exact split to refuse
   const double min_area = p.min_fragment_area_fraction * area(r);
@@ -692,6 +693,7 @@ TEST(FailurePlane, AParticleWhoseMostCriticalPlaneIsASliverBreaksOnItsMostCritic
 TEST(FailurePlane, PrunedSearchFindsWhatABruteForceFinds) {
   Rng rng(31337);
   int failed = 0, held = 0;
+  long corner_slivers = 0;
   for (int trial = 0; trial < 400; ++trial) {
     const double size = rng.uniform(0.02, 0.08);
     const Vec2 at(rng.uniform(0.0, 0.6), rng.uniform(0.0, 0.4));
@@ -733,7 +735,9 @@ TEST(FailurePlane, PrunedSearchFindsWhatABruteForceFinds) {
     ASSERT_EQ(s.best.has_value(), ref.best.has_value()) << "trial " << trial;
     // The per-edge ranges visit every line within L_crit: the search evaluates exactly the lines
     // whose length lies in [min_line, L_crit] (a range cut too tight would evaluate fewer).
-    EXPECT_EQ(s.evaluated, ref.within_reach) << "trial " << trial;
+    // The lines that the corner rule proves to be slivers are within reach but not evaluated.
+    EXPECT_EQ(s.evaluated + s.corner_slivers, ref.within_reach) << "trial " << trial;
+    corner_slivers += s.corner_slivers;
     if (s.evaluated + s.skipped > 0) {  // else the force bound said up front that nothing fails
       EXPECT_EQ(s.evaluated + s.skipped,
                 static_cast<long>(n * boundary_mesh(omega, p.mesh_spacing * w).size()))
@@ -741,7 +745,10 @@ TEST(FailurePlane, PrunedSearchFindsWhatABruteForceFinds) {
     } else {
       EXPECT_LT(ref.max_failure, 0.0) << "trial " << trial;
     }
-    if (ref.max_failure >= 0.0 || p.internal_cohesion == 0.0) {
+    if (s.corner_slivers > 0) {  // (the largest F may be on a line the rule did not evaluate)
+      EXPECT_LE(s.max_failure, ref.max_failure + 1e-9 * std::max(kC, std::abs(ref.max_failure)))
+          << "trial " << trial;
+    } else if (ref.max_failure >= 0.0 || p.internal_cohesion == 0.0) {
       EXPECT_NEAR(s.max_failure, ref.max_failure, 1e-9 * std::max(kC, std::abs(ref.max_failure)))
           << "trial " << trial;
     } else {
@@ -759,9 +766,74 @@ TEST(FailurePlane, PrunedSearchFindsWhatABruteForceFinds) {
     }
     if (::testing::Test::HasFailure()) return;
   }
-  fmt::print("  brute-force comparison: {} particles fail, {} hold\n", failed, held);
+  fmt::print("  brute-force comparison: {} particles fail, {} hold, {} lines proven slivers by the "
+             "corner rule\n", failed, held, corner_slivers);
   EXPECT_GT(failed, 50);
   EXPECT_GT(held, 50);
+  EXPECT_GT(corner_slivers, 0);  // (the rule took part)
+}
+
+// The corner rule only ever proves what the exact split confirms. Closed form first: a 60 x 40 mm
+// block, O on the bottom edge 2 mm from the bottom right corner, lines to the right edge up to
+// 20 mm high: each cuts a right triangle with a 2 mm leg, narrower than the 6 mm minimum width.
+// 30 mm from the corner, lines 10 to 20 mm high cut triangles of 150 to 300 mm^2 (the minimum
+// area is 2 % of 2400 mm^2, 48 mm^2) at least 9.5 mm wide: admissible, and nothing is proven.
+// Then random convex particles, origins near an edge (up to 1 % of w inside it, a few a hair
+// outside), near a corner or anywhere, and random ranges of an edge: every line the rule
+// proves to be a sliver is one by the exact split, and the rule proves a good share of them.
+TEST(FailurePlane, TheCornerRuleProvesOnlySliversThatTheExactSplitConfirms) {
+  const ConvexPolygon r = ConvexPolygon::rectangle(kW, kH);  // vertices from (-w/2, -h/2), CCW
+  const double min_area = 0.02 * kW * kH, min_width = 0.1 * kW;
+  const int right = 1;  // the edge from (w/2, -h/2) to (w/2, h/2)
+  EXPECT_TRUE(corner_cut_is_sliver(r, {kW / 2 - 0.002, -kH / 2}, right, 0.001, 0.020, min_area, min_width));
+  EXPECT_TRUE(corner_cut_is_sliver(r, {kW / 2 - 0.002, -kH / 2 + 1e-4}, right, 0.001, 0.020, min_area,
+                                   min_width));  // a deep contact point
+  EXPECT_FALSE(corner_cut_is_sliver(r, {kW / 2 - 0.030, -kH / 2}, right, 0.010, 0.020, min_area, min_width));
+  // A point lower than O's height cannot be reached across the bottom edge: nothing is proven.
+  EXPECT_FALSE(corner_cut_is_sliver(r, {kW / 2 - 0.002, -kH / 2 + 1e-3}, right, 0.0005, 0.020, min_area,
+                                    min_width));
+  EXPECT_THROW(corner_cut_is_sliver(r, {0.0, 0.0}, 4, 0.001, 0.002, min_area, min_width), Error);
+
+  Rng rng(2718);
+  long proven = 0, tried = 0, lines = 0;
+  for (int trial = 0; trial < 20000; ++trial) {
+    const double size = rng.uniform(0.02, 0.08);
+    const ConvexPolygon omega = trial % 2 == 0
+        ? transformed(ConvexPolygon::rectangle(size, size * rng.uniform(0.2, 1.0)), {0.1, 0.2}, rng.uniform(0.0, 6.3))
+        : random_convex(rng, 3 + static_cast<int>(rng.below(12)), 0.5 * size, {0.1, 0.2});
+    if (omega.size() < 3 || validation_error(omega)) continue;
+    const int n = omega.size();
+    const double w = longest_edge(omega), area_min = 0.02 * area(omega), width_min = 0.1 * w * rng.uniform(0.5, 1.5);
+    const int ea = static_cast<int>(rng.below(static_cast<std::uint64_t>(n)));
+    const Vec2 a0 = omega[ea], a1 = omega[(ea + 1) % n];
+    const double along = rng.uniform() < 0.5 ? rng.uniform(0.0, 0.15) : rng.uniform(0.0, 1.0);
+    const double depth = rng.uniform() < 0.1 ? -1e-6 * w : rng.uniform(0.0, 0.01) * w;
+    const Vec2 o = (rng.uniform() < 0.5 ? a1 + along * (a0 - a1) : a0 + along * (a1 - a0)) +
+                   depth * Vec2(-(a1 - a0).y(), (a1 - a0).x()).normalized();
+    // Edge B: a neighbour of A most of the time, any edge otherwise.
+    const int eb = rng.uniform() < 0.8 ? (rng.uniform() < 0.5 ? (ea + 1) % n : (ea + n - 1) % n)
+                                       : static_cast<int>(rng.below(static_cast<std::uint64_t>(n)));
+    const Vec2 b0 = omega[eb], b1 = omega[(eb + 1) % n];
+    const double len = (b1 - b0).norm();
+    double s_a = rng.uniform(0.001, 0.999) * len, s_b = rng.uniform(0.001, 0.999) * len;
+    if (s_a > s_b) std::swap(s_a, s_b);
+    if (rng.uniform() < 0.3) s_b = std::min(0.999 * len, s_a + 0.02 * len);
+    ++tried;
+    if (!corner_cut_is_sliver(omega, o, eb, s_a, s_b, area_min, width_min)) continue;
+    ++proven;
+    for (int q = 0; q <= 8; ++q) {
+      const double sk = s_a + (s_b - s_a) * q / 8.0;
+      const Vec2 k = b0 + (sk / len) * (b1 - b0);
+      const auto parts = split_polygon(omega, o, k, 0.0);
+      ++lines;
+      const bool sliver = !parts || std::min(area(parts->first), area(parts->second)) <= area_min ||
+                          std::min(polygon_width(parts->first), polygon_width(parts->second)) < width_min;
+      ASSERT_TRUE(sliver) << "trial " << trial << ": the line to s = " << sk << " m of edge " << eb
+                          << " cuts two admissible parts";
+    }
+  }
+  fmt::print("  corner rule: {} of {} ranges proven slivers, {} lines checked\n", proven, tried, lines);
+  EXPECT_GT(proven, tried / 10);
 }
 
 TEST(BoundaryMesh, VerticesAlwaysAndEqualPartsWithinTheSpacing) {

@@ -154,6 +154,8 @@ struct FailureSearch {
   // Failing lines that cut a sliver (not admissible): dropped by the filter, or found by the
   // exact split of a borderline line that passed it (a part too small or too thin).
   long slivers = 0;
+  // Lines within reach proven by the corner rule to cut a sliver, and so not evaluated.
+  long corner_slivers = 0;
   long admissible_failing = 0;  // failing lines that passed the sliver filter
   // Of those, the admissible planes refused before `best` was found: a split degenerate for
   // another reason than a sliver's, or refused by the caller's predicate. A particle with no
@@ -173,6 +175,14 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
 
 // Smallest width of a convex polygon: the least extent across the normal of any edge, m.
 double polygon_width(const ConvexPolygon& p);
+
+// The search's corner rule (docs/model.md, "Admissibility and splitting"): true if every line
+// through `o` and a point of edge `edge` (from omega[edge]) at a distance in [s_a, s_b] from the
+// edge's start (m, 0 < s_a <= s_b < |edge|) is proven to cut off one of the edge's corners as a
+// piece of area below `min_area` (m^2) or narrower than `min_width` (m): a sliver. False proves
+// nothing. Throws Error(invalid_input) for an edge index outside Omega.
+bool corner_cut_is_sliver(const ConvexPolygon& omega, const Vec2& o, int edge, double s_a, double s_b,
+                          double min_area, double min_width);
 
 // Splits a convex counter-clockwise polygon along the infinite line through a and b into
 // (the part left of a -> b, the part right of it); see "Splitting" above. nullopt when a == b,
