@@ -38,14 +38,8 @@ include(RubbleWarnings)
 
 include(RubbleDependencies)
 
-# Version and git revision, recorded in every output the engine writes.
-execute_process(COMMAND git rev-parse --short=12 HEAD
-                WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}
-                OUTPUT_VARIABLE RUBBLE_GIT_REVISION OUTPUT_STRIP_TRAILING_WHITESPACE
-                ERROR_QUIET)
-if(NOT RUBBLE_GIT_REVISION)
-  set(RUBBLE_GIT_REVISION "unknown")
-endif()
+# Version and git revision, recorded in every output the engine writes: engine/CMakeLists.txt
+# writes them at every build (cmake/RubbleVersion.cmake).
 
 add_subdirectory(engine)
 add_subdirectory(proto)

@@ -13,7 +13,18 @@
 
 add_library(rubble_core src/error.cpp src/read_file.cpp ${CMAKE_CURRENT_BINARY_DIR}/version.cpp)
 add_library(rubble::core ALIAS rubble_core)
-configure_file(src/version.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/version.cpp @ONLY)
+# The revision the binaries are built from, checked at every build (a commit or an edit since
+# configuring changes it; an unchanged one recompiles nothing), and once now for a first build.
+set(RUBBLE_VERSION_ARGS -DSOURCE_DIR=${PROJECT_SOURCE_DIR}
+    -DINPUT=${CMAKE_CURRENT_SOURCE_DIR}/src/version.cpp.in
+    -DOUTPUT=${CMAKE_CURRENT_BINARY_DIR}/version.cpp -DPROJECT_VERSION=${PROJECT_VERSION}
+    -P ${PROJECT_SOURCE_DIR}/cmake/RubbleVersion.cmake)
+execute_process(COMMAND ${CMAKE_COMMAND} ${RUBBLE_VERSION_ARGS})
+add_custom_target(rubble_version
+  COMMAND ${CMAKE_COMMAND} ${RUBBLE_VERSION_ARGS}
+  BYPRODUCTS ${CMAKE_CURRENT_BINARY_DIR}/version.cpp
+  COMMENT "rubble: the git revision of this build" VERBATIM)
+add_dependencies(rubble_core rubble_version)
 target_include_directories(rubble_core PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_compile_features(rubble_core PUBLIC cxx_std_20)
 target_link_libraries(rubble_core PRIVATE fmt::fmt)

@@ -163,7 +163,7 @@ bool cuts_sliver(const ConvexPolygon& omega, const Vec2& a, const Vec2& b, doubl
   return ring_thinner_than(left.data(), nl, min_width) || ring_thinner_than(right.data(), nr, min_width);
 }
 
-// The corner rule (docs/model.md, "Admissibility and splitting"). A line through O and a point
+// The corner rule (docs/engine.md, "Breakage"). A line through O and a point
 // K = V + s b of edge B, at distance s from B's vertex V, that crosses the edge A on the other
 // side of V at O' = V + x a (a, b unit vectors from V along A and B, theta the angle between
 // them) cuts off the triangle V O' K, whose smallest width is at most its altitude from O',
@@ -225,6 +225,8 @@ bool corner_cut_is_sliver(const ConvexPolygon& omega, const Vec2& o, int edge, d
   const double len = (end - start).norm();
   if (!(len > 0.0) || !(s_a > 0.0) || !(s_b < len)) return false;
   const Vec2 b = (end - start) / len;
+  // O on the edge's own line: its "lines" to the edge run along it (the search skips such edges).
+  if (!(std::abs(cross(b, o - start)) > 1e-9 * longest_edge(omega))) return false;
   const Vec2 prev = omega[(edge + n - 1) % n], next = omega[(edge + 2) % n];
   const double prev_len = (start - prev).norm(), next_len = (next - end).norm();
   return (prev_len > 0.0 && corner_rule(start, (prev - start) / prev_len, prev_len, b,

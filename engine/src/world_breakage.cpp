@@ -52,8 +52,8 @@ void World<Mode>::breakage_pass() {
   // the common case takes no locked instruction.
   std::atomic<std::uint64_t> candidates{0}, refused{0}, refused_dt{0}, slivers{0};
   constexpr auto relaxed = std::memory_order_relaxed;
-  // The force sum of this step counted each particle's contacts and summed their loads.
-  if (load_sum_.size() != n) accumulate_forces();
+  // The force sum of this step (just before, in step()) counted each particle's contacts and
+  // summed their loads.
   // The search is the expensive part of breakage: parallel from fewer particles than the rest.
   parallel_for(static_cast<int>(n), params_.threads, std::max(1, params_.parallel_min_items / 8), [&](int ii) {
     const auto i = static_cast<std::uint32_t>(ii);

@@ -793,6 +793,20 @@ TEST(FailurePlane, TheCornerRuleProvesOnlySliversThatTheExactSplitConfirms) {
   EXPECT_FALSE(corner_cut_is_sliver(r, {kW / 2 - 0.002, -kH / 2 + 1e-3}, right, 0.0005, 0.020, min_area,
                                     min_width));
   EXPECT_THROW(corner_cut_is_sliver(r, {0.0, 0.0}, 4, 0.001, 0.002, min_area, min_width), Error);
+  // An origin on the edge's own line has no lines across Omega to it: nothing is proven, however
+  // the rounding of its coordinates falls (a rotated square, O on edge 0 between its ends).
+  EXPECT_FALSE(corner_cut_is_sliver(r, {kW / 2, 0.0}, right, 0.001, 0.005, min_area, min_width));
+  {
+    Rng turn(3);
+    int proven_on_line = 0;
+    for (int q = 0; q < 4000; ++q) {
+      const ConvexPolygon sq = transformed(ConvexPolygon::rectangle(0.06, 0.06), {0.3, 0.7}, turn.uniform(0.0, 6.3));
+      const double t = turn.uniform(0.05, 0.3) * 0.06;
+      const Vec2 o = sq[0] + (t / 0.06) * (sq[1] - sq[0]);
+      proven_on_line += corner_cut_is_sliver(sq, o, 0, t + 0.006, t + 0.012, 0.02 * 0.06 * 0.06, 0.006);
+    }
+    EXPECT_EQ(proven_on_line, 0);
+  }
 
   Rng rng(2718);
   long proven = 0, tried = 0, lines = 0;

@@ -147,10 +147,12 @@ struct FailureSearch {
   // The split of best's line: (part left of origin -> end, part right of it).
   std::optional<std::pair<ConvexPolygon, ConvexPolygon>> fragments;
   // Largest F over the evaluated candidates, admissible or not (-inf if none was evaluated).
-  // A candidate skipped by the force bound has F < 0, so max_failure >= 0 iff some line fails.
+  // A candidate skipped by the force bound has F < 0, so max_failure >= 0 iff some evaluated
+  // line fails (a line the corner rule proves to be a sliver is not evaluated and may fail).
   double max_failure = -std::numeric_limits<double>::infinity();
   long evaluated = 0;  // candidate lines whose stresses were computed
-  long skipped = 0;    // lines skipped as too short, along the boundary, or by the force bound
+  // Lines skipped as too short, along the boundary, by the force bound or by the corner rule.
+  long skipped = 0;
   // Failing lines that cut a sliver (not admissible): dropped by the filter, or found by the
   // exact split of a borderline line that passed it (a part too small or too thin).
   long slivers = 0;
@@ -176,11 +178,12 @@ FailureSearch find_failure_plane(const ConvexPolygon& omega, double thickness,
 // Smallest width of a convex polygon: the least extent across the normal of any edge, m.
 double polygon_width(const ConvexPolygon& p);
 
-// The search's corner rule (docs/model.md, "Admissibility and splitting"): true if every line
+// The search's corner rule (docs/engine.md, "Breakage"): true if every line
 // through `o` and a point of edge `edge` (from omega[edge]) at a distance in [s_a, s_b] from the
 // edge's start (m, 0 < s_a <= s_b < |edge|) is proven to cut off one of the edge's corners as a
 // piece of area below `min_area` (m^2) or narrower than `min_width` (m): a sliver. False proves
-// nothing. Throws Error(invalid_input) for an edge index outside Omega.
+// nothing (in particular for an `o` on the edge's own line, within 1e-9 of w: the search never
+// asks there). Throws Error(invalid_input) for an edge index outside Omega.
 bool corner_cut_is_sliver(const ConvexPolygon& omega, const Vec2& o, int edge, double s_a, double s_b,
                           double min_area, double min_width);
 
