@@ -55,7 +55,44 @@ inline int clip(const ClipBuffer& in, const Vec2& a, const Vec2& b, ClipBuffer& 
   return 1;
 }
 
+// True when every vertex of p lies strictly outside (right of) edge k of q, in coordinates
+// relative to o (as the clipper computes them).
+inline bool edge_separates(const Vec2* q, int nq, int k, const Vec2* p, int np, const Vec2& o) noexcept {
+  const Vec2 q0 = q[k] - o;
+  const Vec2 e = q[k + 1 == nq ? 0 : k + 1] - o - q0;
+  bool outside = true;
+  for (int m = 0; m < np; ++m) outside = outside && cross(e, (p[m] - o) - q0) < 0.0;
+  return outside;
+}
+
 }  // namespace
+
+OverlapGeometry polygon_overlap(const Vec2* a, int na, const Vec2* b, int nb,
+                                std::int8_t& separator) noexcept {
+  if (na >= 3 && nb >= 3 && separator != 0) {
+    const int k = separator > 0 ? separator - 1 : -separator - 1;
+    if (separator > 0 ? k < nb && edge_separates(b, nb, k, a, na, a[0])
+                      : k < na && edge_separates(a, na, k, b, nb, a[0]))
+      return OverlapGeometry{};
+  }
+  const OverlapGeometry g = polygon_overlap(a, na, b, nb);
+  separator = 0;
+  if (g.touching() || na < 3 || nb < 3) return g;
+  // No overlap: find an edge that separates them on its own (one exists unless they touch).
+  for (int k = 0; k < nb; ++k) {
+    if (edge_separates(b, nb, k, a, na, a[0])) {
+      separator = static_cast<std::int8_t>(k + 1);
+      return g;
+    }
+  }
+  for (int k = 0; k < na; ++k) {
+    if (edge_separates(a, na, k, b, nb, a[0])) {
+      separator = static_cast<std::int8_t>(-(k + 1));
+      return g;
+    }
+  }
+  return g;
+}
 
 OverlapGeometry polygon_overlap(const Vec2* a, int na, const Vec2* b, int nb) noexcept {
   OverlapGeometry g;
@@ -98,17 +135,6 @@ OverlapGeometry polygon_overlap(const Vec2* a, int na, const Vec2* b, int nb) no
   g.normal = s / chord;
   g.chord = chord;
   g.vertices = n;
-  // Crossings: where the label changes from B to A (start of A's chain) and back.
-  for (int k = 0; k < n; ++k) {
-    const int prev = (k == 0) ? n - 1 : k - 1;
-    if (cur->label[prev] == 1 && cur->label[k] == 0) {
-      g.crossing_a = o + cur->p[k];
-      int m = k;
-      while (cur->label[m] == 0) m = (m + 1 == n) ? 0 : m + 1;
-      g.crossing_b = o + cur->p[m];
-      break;
-    }
-  }
   return g;
 }
 

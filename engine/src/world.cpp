@@ -528,7 +528,7 @@ void World<Mode>::compute_contacts(double dt) {
     ContactMaterial own;  // a boundary with its own friction
     if (p.with_boundary()) {
       const Boundary<Mode>& b = boundaries_[p.boundary()];
-      if (box_[i].overlaps(b.box)) g = Mode::overlap(world_shape_[i], b.world_shape, thickness_[i]);
+      if (box_[i].overlaps(b.box)) g = Mode::overlap(world_shape_[i], b.world_shape, thickness_[i], p.separator);
       if (g.volume > 0.0) {
         in.length_scale = length_scale_[i];
         in.effective_mass = b.kind == BoundaryKind::lid ? mass_[i] * b.mass / (mass_[i] + b.mass) : mass_[i];
@@ -543,7 +543,8 @@ void World<Mode>::compute_contacts(double dt) {
     } else {
       const std::uint32_t j = p.j;
       if (box_[i].overlaps(box_[j]))
-        g = Mode::overlap(world_shape_[i], world_shape_[j], std::min(thickness_[i], thickness_[j]));
+        g = Mode::overlap(world_shape_[i], world_shape_[j], std::min(thickness_[i], thickness_[j]),
+                          p.separator);
       if (g.volume > 0.0) {
         in.length_scale = length_scale_[i] + length_scale_[j];
         in.effective_mass = mass_[i] * mass_[j] / (mass_[i] + mass_[j]);

@@ -137,8 +137,6 @@ TEST(Overlap, AlignedRectanglesAtKnownOffsets) {
     EXPECT_NEAR(g.chord, chord, 1e-14);
     EXPECT_NEAR(g.normal.x(), 0.015 / chord, 1e-12);
     EXPECT_NEAR(g.normal.y(), d / chord, 1e-12);
-    EXPECT_NEAR((g.crossing_a - Vec2(0.030, 0.005)).norm(), 0.0, 1e-14);
-    EXPECT_NEAR((g.crossing_b - Vec2(0.030 - d, 0.020)).norm(), 0.0, 1e-14);
   }
   // Corner overlap of unit squares by (a, b): area a b, chord (-a, b), normal (b, a) / |.|.
   const double a = 0.1, b = 0.3;
@@ -203,6 +201,73 @@ TEST(Overlap, InvariantUnderRigidMotionAndSwap) {
 }
 
 // ---- spatial order (rubble/spatial_order.hpp) ----------------------------------------------
+
+// The remembered separating edge (polygon_overlap with `separator`): along paths that bring two
+// polygons into contact and out again, the hinted call returns bit for bit what the plain one
+// does, remembers after a miss an edge that truly separates the pair, and uses it; a stale or
+// out-of-range value costs nothing but a test.
+TEST(Overlap, ARememberedSeparatingEdgeGivesTheSameResultAndSkipsTheClipping) {
+  Rng rng(17);
+  long misses = 0, remembered = 0, short_cut = 0, hits = 0;
+  // Signed distance * |edge| of p from edge k of q (negative: outside).
+  auto outside = [](const ConvexPolygon& q, int k, const ConvexPolygon& p) {
+    const Vec2 e = q[(k + 1) % q.size()] - q[k];
+    for (int m = 0; m < p.size(); ++m)
+      if (!(cross(e, p[m] - q[k]) < 0.0)) return false;
+    return true;
+  };
+  for (int path = 0; path < 200; ++path) {
+    const ConvexPolygon a = random_convex(rng, 3 + static_cast<int>(rng.below(8)), 0.02, Vec2(0, 0));
+    const ConvexPolygon b0 = random_convex(rng, 3 + static_cast<int>(rng.below(8)), 0.02, Vec2(0, 0));
+    if (a.size() < 3 || b0.size() < 3) continue;
+    // B passes through A along a line, turning as it goes, in 400 steps.
+    const double heading = rng.uniform(0, 2 * M_PI), offset = rng.uniform(-0.02, 0.02);
+    const Vec2 u(std::cos(heading), std::sin(heading)), side(-u.y(), u.x());
+    const double spin = rng.uniform(-2.0, 2.0);
+    std::int8_t separator = 0;
+    for (int step = 0; step <= 400; ++step) {
+      const double s = -0.06 + 0.12 * step / 400.0;
+      const ConvexPolygon b = transformed(b0, s * u + offset * side, spin * s);
+      const std::int8_t before = separator;
+      const OverlapGeometry plain = polygon_overlap(a, b);
+      const OverlapGeometry hinted = polygon_overlap(a.begin(), a.size(), b.begin(), b.size(), separator);
+      ASSERT_EQ(hinted.area, plain.area) << "path " << path << " step " << step;
+      ASSERT_EQ(hinted.chord, plain.chord);
+      ASSERT_EQ(hinted.centroid, plain.centroid);
+      ASSERT_EQ(hinted.normal, plain.normal);
+      if (plain.touching()) {
+        ++hits;
+        EXPECT_EQ(separator, 0);
+        continue;
+      }
+      ++misses;
+      if (before != 0 && separator == before) ++short_cut;
+      if (separator == 0) continue;
+      ++remembered;
+      // The remembered edge separates the two on its own.
+      EXPECT_TRUE(separator > 0 ? outside(b, separator - 1, a) : outside(a, -separator - 1, b))
+          << "path " << path << " step " << step << " separator " << int{separator};
+    }
+  }
+  EXPECT_GT(hits, 5000);
+  EXPECT_GT(misses, 20000);
+  // Disjoint convex polygons always have a separating edge; only touching ones may lack one.
+  EXPECT_GT(remembered, 0.99 * static_cast<double>(misses));
+  // Most misses follow a miss along a path, and their remembered edge still separates.
+  EXPECT_GT(short_cut, 0.9 * static_cast<double>(misses));
+
+  // Stale and out-of-range values: the same answer, then a true separator or none.
+  const ConvexPolygon a = box(0, 0, 1, 1), far = box(2, 0, 3, 1), over = box(0.5, 0.5, 1.5, 1.5);
+  for (int v : {-127, -5, -4, -1, 1, 4, 5, 127}) {
+    auto sep = static_cast<std::int8_t>(v);
+    EXPECT_TRUE(polygon_overlap(a.begin(), 4, over.begin(), 4, sep).touching()) << v;
+    EXPECT_EQ(sep, 0);
+    sep = static_cast<std::int8_t>(v);
+    EXPECT_FALSE(polygon_overlap(a.begin(), 4, far.begin(), 4, sep).touching()) << v;
+    ASSERT_NE(sep, 0) << v;
+    EXPECT_TRUE(sep > 0 ? outside(far, sep - 1, a) : outside(a, -sep - 1, far)) << v;
+  }
+}
 
 TEST(SpatialOrder, HilbertIndexIsABijectionWhoseStepsJoinCellsThatShareASide) {
   for (int bits : {1, 2, 3, 5}) {

@@ -10,6 +10,8 @@
 // so |S| is the length of the chord joining the points where the boundaries cross and
 // n = S / |S| points from A into B, perpendicular to that chord. Moving B along +n by dd
 // reduces the overlap area by |S| dd. In 2.5D the volume gradient is S times the thickness.
+#include <cstdint>
+
 #include "rubble/polygon.hpp"
 
 namespace rubble {
@@ -19,8 +21,6 @@ struct OverlapGeometry {
   Vec2 centroid{0.0, 0.0};      // centroid of the overlap, m (point of application)
   Vec2 normal{0.0, 0.0};        // unit normal, from A into B
   double chord = 0.0;           // |S|: length of the chord between the crossings, m
-  Vec2 crossing_a{0.0, 0.0};    // first boundary crossing (start of A's chain inside B)
-  Vec2 crossing_b{0.0, 0.0};    // second crossing (end of that chain)
   int vertices = 0;             // vertices of the overlap polygon
   bool touching() const noexcept { return area > 0.0 && chord > 0.0; }
 };
@@ -30,6 +30,16 @@ OverlapGeometry polygon_overlap(const ConvexPolygon& a, const ConvexPolygon& b) 
 
 // Same, with raw vertex arrays (the engine's hot path: no copies).
 OverlapGeometry polygon_overlap(const Vec2* a, int na, const Vec2* b, int nb) noexcept;
+
+// Same, for a pair that is tested step after step: `separator` remembers an edge that separated
+// the two polygons at the last call that found no overlap: k + 1 for edge k of B (every vertex
+// of A strictly outside it), -(k + 1) for edge k of A (every vertex of B strictly outside it),
+// 0 when none is known. While that edge still separates them, the call is one edge test
+// instead of the clipping (pairs whose bounding boxes overlap but that do not touch are a third
+// of the engine's calls and more). The result is the clipping's: a strictly separating edge
+// leaves no overlap to find. Start a pair at 0; any value is safe (a wrong one costs one test).
+OverlapGeometry polygon_overlap(const Vec2* a, int na, const Vec2* b, int nb,
+                                std::int8_t& separator) noexcept;
 
 // The overlap polygon itself (for tests and drawing).
 ConvexPolygon overlap_polygon(const ConvexPolygon& a, const ConvexPolygon& b);

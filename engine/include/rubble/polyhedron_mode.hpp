@@ -152,6 +152,10 @@ struct PolyhedronMode {
   static ContactGeometry<3> overlap(const Shape& a, const Shape& b, double /*thickness*/) {
     return polytope_overlap(a, b);
   }
+  static ContactGeometry<3> overlap(const Shape& a, const Shape& b, double thickness,
+                                    std::int8_t& /*separator: prism mode's hint*/) {
+    return overlap(a, b, thickness);
+  }
 
   // ---- breakage: the search of prism mode on the projection onto the base plane --------------
   static FailureSearch find_failure(const Shape& world, double thickness, std::span<const Load> loads,

@@ -146,7 +146,14 @@ struct PrismMode {
   static Box bounds(const Shape& world) noexcept { return bounding_box(world); }
   // Overlap of two placed prisms; `thickness` is their common extent along z.
   static ContactGeometry<2> overlap(const Shape& a, const Shape& b, double thickness) noexcept {
-    const OverlapGeometry g = polygon_overlap(a.begin(), a.size(), b.begin(), b.size());
+    return geometry(polygon_overlap(a.begin(), a.size(), b.begin(), b.size()), thickness);
+  }
+  // Same, for a pair tested step after step (`separator`: rubble/overlap.hpp).
+  static ContactGeometry<2> overlap(const Shape& a, const Shape& b, double thickness,
+                                    std::int8_t& separator) noexcept {
+    return geometry(polygon_overlap(a.begin(), a.size(), b.begin(), b.size(), separator), thickness);
+  }
+  static ContactGeometry<2> geometry(const OverlapGeometry& g, double thickness) noexcept {
     ContactGeometry<2> c;
     if (!g.touching()) return c;
     c.volume = g.area * thickness;
