@@ -6,8 +6,10 @@ changed at a time, over several packing seeds, and reports per variant:
 
   cost      wall time of the shear runs (sum over seeds), particle-steps/s, the deterministic
             work (particle-steps) and the speed-up over `paper` (wall-time ratio, same run)
-  accuracy  for each ensemble statistic -- the mean over seeds of S̄, Sᵐ, τ̄_R, τ_Rᵐ and of the
-            breakage count -- the relative error against `paper` at the same cohesion, beside
+  accuracy  for each ensemble statistic -- the mean over seeds of S̄, Sᵐ, τ̄_R, τ_Rᵐ, of the
+            breakage count and of the dilation (the lid's rise over the shearing, a single
+            point of a height that wanders by centimetres: only its mean over seeds says
+            anything) -- the relative error against `paper` at the same cohesion, beside
             the noise floor: the seed-to-seed standard error of `paper`'s own mean, and the
             standard error of the paired difference (the same packings are used by every
             variant). |error| < 2 x the paired standard error is reported as "within noise".
@@ -71,6 +73,9 @@ STATISTICS = [
     ("mean_shear_resistance", "tauR_mean", "Pa"),
     ("max_shear_strength", "tauR_max", "Pa"),
     ("breakage_events", "breakage", "1"),
+    # The lid's rise over the shearing (end minus start): one run's value is a single point of a
+    # height that wanders by centimetres while shearing, so it is read only over seeds.
+    ("dilation", "dilation", "m"),
 ]
 SIZES = {"small": (0.030, 0.020), "large": (0.060, 0.040)}
 

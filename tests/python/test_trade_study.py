@@ -33,7 +33,8 @@ import harness  # noqa: E402  (tests/harness.py)
 SIM = None  # the rubble-sim executable (--sim)
 
 STATS = {"S_mean": "mean_shear_force", "S_max": "max_shear_force", "tauR_mean": "mean_shear_resistance",
-         "tauR_max": "max_shear_strength", "breakage": "breakage_events"}
+         "tauR_max": "max_shear_strength", "breakage": "breakage_events",
+         "dilation": "dilation"}
 ARGS = ["--size", "large", "--seeds", "1,2", "--max-shear", "0.006", "--presets", "paper,smoke",
         "--knobs", "shear_rate,fragment_time_step", "--cohesions", "100e3,inf", "--jobs", "2"]
 REFERENCE = "converged (paper, dt/2, adaptive)"
