@@ -200,12 +200,12 @@ TEST(Overlap, InvariantUnderRigidMotionAndSwap) {
   EXPECT_GT(checked, 50);
 }
 
-// ---- spatial order (rubble/spatial_order.hpp) ----------------------------------------------
-
 // The remembered separating edge (polygon_overlap with `separator`): along paths that bring two
-// polygons into contact and out again, the hinted call returns bit for bit what the plain one
-// does, remembers after a miss an edge that truly separates the pair, and uses it; a stale or
-// out-of-range value costs nothing but a test.
+// polygons into contact and out again (away from near-collinear contact, where the two may
+// differ by a round-off sliver), the hinted call returns bit for bit what the plain one does,
+// remembers after a miss an edge that truly separates the pair, and keeps it while it
+// separates; touching polygons have no strict separator; a stale or out-of-range value costs
+// nothing but a test.
 TEST(Overlap, ARememberedSeparatingEdgeGivesTheSameResultAndSkipsTheClipping) {
   Rng rng(17);
   long misses = 0, remembered = 0, short_cut = 0, hits = 0;
@@ -267,7 +267,26 @@ TEST(Overlap, ARememberedSeparatingEdgeGivesTheSameResultAndSkipsTheClipping) {
     ASSERT_NE(sep, 0) << v;
     EXPECT_TRUE(sep > 0 ? outside(far, sep - 1, a) : outside(a, -sep - 1, far)) << v;
   }
+  // A remembered edge that still separates is kept, not found again: A's right edge (-2) for
+  // `far`, where a search from scratch names B's left edge (4).
+  std::int8_t kept = -2;
+  EXPECT_FALSE(polygon_overlap(a.begin(), 4, far.begin(), 4, kept).touching());
+  EXPECT_EQ(kept, -2);
+  std::int8_t fresh = 0;
+  EXPECT_FALSE(polygon_overlap(a.begin(), 4, far.begin(), 4, fresh).touching());
+  EXPECT_EQ(fresh, 4);
+  // Sharing an edge is touching, not separated: no edge has the other strictly outside.
+  const ConvexPolygon beside = box(1, 0, 2, 1);
+  std::int8_t none = 0;
+  EXPECT_FALSE(polygon_overlap(a.begin(), 4, beside.begin(), 4, none).touching());
+  EXPECT_EQ(none, 0);
+  none = -2;  // A's right edge, the shared one
+  EXPECT_FALSE(polygon_overlap(a.begin(), 4, beside.begin(), 4, none).touching());
+  EXPECT_EQ(none, 0);
 }
+
+
+// ---- spatial order (rubble/spatial_order.hpp) ----------------------------------------------
 
 TEST(SpatialOrder, HilbertIndexIsABijectionWhoseStepsJoinCellsThatShareASide) {
   for (int bits : {1, 2, 3, 5}) {

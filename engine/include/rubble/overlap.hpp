@@ -36,8 +36,11 @@ OverlapGeometry polygon_overlap(const Vec2* a, int na, const Vec2* b, int nb) no
 // of A strictly outside it), -(k + 1) for edge k of A (every vertex of B strictly outside it),
 // 0 when none is known. While that edge still separates them, the call is one edge test
 // instead of the clipping (pairs whose bounding boxes overlap but that do not touch are a third
-// of the engine's calls and more). The result is the clipping's: a strictly separating edge
-// leaves no overlap to find. Start a pair at 0; any value is safe (a wrong one costs one test).
+// of the engine's calls and more). The result is the clipping's but for round-off: where an edge
+// separates strictly, the clipping can find at most a sliver along it as thin as the rounding of
+// its crossing points (~1e-16 of the coordinates; the engine drops overlaps below 1e-12 of the
+// particle's volume, so its contacts are the same). Start a pair at 0; any value is safe (a
+// wrong one costs one test).
 OverlapGeometry polygon_overlap(const Vec2* a, int na, const Vec2* b, int nb,
                                 std::int8_t& separator) noexcept;
 

@@ -107,7 +107,7 @@ struct ContactPair {
   double contact_area = 0.0;  // m^2
   double normal_force = 0.0;  // N
   bool active = false;
-  std::int8_t separator = 0;  // the narrow phase's separating edge (rubble/overlap.hpp); speed only
+  std::int8_t separator = 0;  // the narrow phase's separating edge (rubble/overlap.hpp); a hint, not saved
   bool with_boundary() const noexcept { return (j & kBoundaryBit) != 0; }
   std::uint32_t boundary() const noexcept { return j & ~kBoundaryBit; }
   std::uint64_t key() const noexcept { return (std::uint64_t{i} << 32) | j; }
