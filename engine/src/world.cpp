@@ -324,7 +324,7 @@ void World<Mode>::step() {
   accumulate_forces();
   counters_.contact_evaluations += static_cast<std::uint64_t>(active_contacts_);
   profile_.forces += lap();
-  if (breakage_.enabled() && (counters_.steps + 1) % static_cast<std::uint64_t>(breakage_.check_interval) == 0) {
+  if (breakage_check_due()) {
     breakage_pass();  // times its own parts
     lap();
   }
@@ -615,7 +615,7 @@ void World<Mode>::accumulate_forces() {
     return;
   }
   ensure_pair_index();
-  const bool loads = breakage_.enabled();
+  const bool loads = breakage_check_due();
   if (loads) load_sum_.resize(static_cast<std::size_t>(n));
   // Each particle sums its own pairs in pair order: the same additions, in the same order, as
   // one pass over the pair list (force_[p.i] -= f, force_[p.j] += f), on any number of threads.
@@ -703,7 +703,7 @@ void World<Mode>::accumulate_forces_serial() {
   double depth = 0.0;
   int active = 0;
   deepest_pair_ = -1;
-  const bool loads = breakage_.enabled();
+  const bool loads = breakage_check_due();
   if (loads) load_sum_.assign(n, LoadSum{Mode::zero(), 0.0, 0});
   for (std::size_t k = 0; k < pairs_.size(); ++k) {
     const ContactPair<Mode>& p = pairs_[k];

@@ -261,6 +261,12 @@ class World {
   void compute_contacts(double dt);
   void accumulate_forces();
   void accumulate_forces_serial();  // (one thread: the same sums, in one pass over the pairs)
+  // Whether this step (the one counters_.steps is about to count) ends with a breakage check:
+  // only then does the force sum also fill load_sum_ for it.
+  bool breakage_check_due() const noexcept {
+    return breakage_.enabled() &&
+           (counters_.steps + 1) % static_cast<std::uint64_t>(breakage_.check_interval) == 0;
+  }
   // The pair index below, rebuilt when the pair list changed (neighbour rebuild, split, restore).
   void index_pairs();
   void ensure_pair_index() {
@@ -343,9 +349,9 @@ class World {
     int active;
   };
   std::vector<PairSummary> pair_summary_;
-  // Per particle, from the force sum when breakage is on: its active contacts, the sum of their
-  // force magnitudes and their resultant, each added in pair order (the breakage check's force
-  // bound, which clears most particles without reading their pairs).
+  // Per particle, from the force sum of a step that ends with a breakage check: its active
+  // contacts, the sum of their force magnitudes and their resultant, each added in pair order
+  // (the breakage check's force bound, which clears most particles without reading their pairs).
   struct LoadSum {
     Vec resultant;
     double magnitude;
